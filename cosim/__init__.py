@@ -1,0 +1,3 @@
+"""The runtime: co-simulation master, blocks, SSP, NARX identification, control, scenarios and the CLI."""
+
+__all__: list[str] = []

@@ -1,0 +1,258 @@
+"""The build step of :mod:`symbolic`: casadi Functions -> generated C -> a cached shared library.
+
+This is the only module of the package with side effects: it writes C into a cache folder,
+runs the system C compiler (``$CC`` or ``cc``) and loads the result with ctypes. Libraries are
+cached by a hash of their generated source and the compiler command, so a second build of the
+same model is a file lookup.
+
+Each Function ``f`` is emitted by CasADi's code generator (the Functions are built with common
+subexpression elimination, ``cse=True``) together with a batch driver ``f_batch`` that evaluates
+``N`` samples in one call, with stride 0 for inputs shared by all samples.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+__all__ = [
+    "cache_dir",
+    "generate_c",
+    "compile_shared",
+    "c_compiler",
+    "CompiledFunction",
+    "compile_functions",
+]
+
+_CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
+
+
+def cache_dir() -> Path:
+    """The build cache: ``$PGK_COSIM_CACHE`` or ``~/.cache/pgk-cosim`` (created on demand)."""
+    path = Path(os.environ.get("PGK_COSIM_CACHE", Path.home() / ".cache" / "pgk-cosim"))
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def c_compiler() -> str:
+    """The C compiler command: ``$CC`` or the first of ``cc``, ``gcc``, ``clang`` on PATH."""
+    cc = os.environ.get("CC")
+    if cc:
+        return cc
+    for name in ("cc", "gcc", "clang"):
+        if shutil.which(name):
+            return name
+    raise RuntimeError("no C compiler found: install gcc or clang, or set $CC")
+
+
+def _batch_driver(function: ca.Function) -> str:
+    """C source of ``<name>_batch(n, args, strides, res)`` looping ``function`` over ``n`` samples."""
+    name = function.name()
+    n_in, n_out = function.n_in(), function.n_out()
+    in_sizes = [function.nnz_in(i) for i in range(n_in)]
+    out_sizes = [function.nnz_out(i) for i in range(n_out)]
+    lines = [
+        f"/* batch driver for {name}: inputs row-major (n x nnz_in), stride 0 = shared by all samples */",
+        f"int {name}_batch(long n, const casadi_real** args, const long* strides, casadi_real** res) {{",
+        f"  casadi_int sz_arg, sz_res, sz_iw, sz_w;",
+        f"  {name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);",
+        f"  const casadi_real* arg[{max(n_in, 1)} + 64];",
+        f"  casadi_real* out[{max(n_out, 1)} + 64];",
+        f"  casadi_int iw[sz_iw > 0 ? sz_iw : 1];",
+        f"  casadi_real w[sz_w > 0 ? sz_w : 1];",
+        f"  if (sz_arg > {n_in} + 64 || sz_res > {n_out} + 64) return -1;",
+        f"  for (long k = 0; k < n; ++k) {{",
+    ]
+    for i in range(n_in):
+        lines.append(f"    arg[{i}] = args[{i}] + k * strides[{i}];")
+    for j in range(n_out):
+        lines.append(f"    out[{j}] = res[{j}] + k * {out_sizes[j]};")
+    lines += [
+        f"    if ({name}(arg, out, iw, w, 0)) return (int)(k + 1);",
+        "  }",
+        "  return 0;",
+        "}",
+        "",
+    ]
+    del in_sizes
+    return "\n".join(lines)
+
+
+def generate_c(
+    functions: list[ca.Function], name: str, directory: Path, with_forward: bool = False
+) -> Path:
+    """Emit ``functions`` (and their batch drivers) as one C file ``<directory>/<name>.c``.
+
+    Parameters
+    ----------
+    functions : list of casadi.Function
+        Named SX Functions; their names become the C symbols.
+    name : str
+        Base name of the C file (a valid C identifier).
+    directory : Path
+        Output folder, created if needed.
+    with_forward : bool
+        Also emit the first-order forward-mode derivative ``fwd1_<f>`` of each Function
+        (used for FMI directional derivatives).
+
+    Returns
+    -------
+    Path
+        The generated ``.c`` file.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"})
+    for f in functions:
+        gen.add(f)
+        if with_forward:
+            gen.add(f.forward(1))
+    gen.generate(str(directory) + os.sep)
+    c_path = directory / f"{name}.c"
+    with c_path.open("a") as fh:
+        fh.write("\n/* ---- batch drivers (pgk-cosim) ---- */\n")
+        for f in functions:
+            fh.write(_batch_driver(f))
+    return c_path
+
+
+def compile_shared(
+    sources: list[Path], output: Path, include_dirs=(), extra_flags=()
+) -> Path:
+    """Compile C ``sources`` into the shared library ``output`` with the system compiler.
+
+    Raises
+    ------
+    RuntimeError
+        The compiler failed; the message holds its command line and stderr.
+    """
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [c_compiler(), *_CFLAGS, *extra_flags]
+    cmd += [f"-I{d}" for d in include_dirs]
+    cmd += [str(s) for s in sources] + ["-o", str(output), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"C compilation failed ({' '.join(cmd)}):\n{proc.stderr}")
+    return output
+
+
+class CompiledFunction:
+    """A casadi Function evaluated through its generated, compiled C, one sample or a batch per call.
+
+    Parameters
+    ----------
+    library : ctypes.CDLL
+        The loaded shared library holding ``<name>`` and ``<name>_batch``.
+    function : casadi.Function
+        The symbolic Function (for names and sizes); all inputs and outputs must be dense.
+    """
+
+    def __init__(self, library: ctypes.CDLL, function: ca.Function):
+        self.function = function
+        self.name = function.name()
+        self.n_in = function.n_in()
+        self.n_out = function.n_out()
+        self.in_sizes = [function.nnz_in(i) for i in range(self.n_in)]
+        self.out_shapes = [function.size_out(j) for j in range(self.n_out)]
+        self.out_sizes = [function.nnz_out(j) for j in range(self.n_out)]
+        for i in range(self.n_in):
+            if not function.sparsity_in(i).is_dense():
+                raise ValueError(f"{self.name}: input {function.name_in(i)} must be dense")
+        for j in range(self.n_out):
+            if not function.sparsity_out(j).is_dense():
+                raise ValueError(f"{self.name}: output {function.name_out(j)} must be dense")
+        self._batch = getattr(library, f"{self.name}_batch")
+        self._batch.restype = ctypes.c_int
+        self._batch.argtypes = [
+            ctypes.c_long,
+            ctypes.POINTER(ctypes.c_void_p),
+            ctypes.POINTER(ctypes.c_long),
+            ctypes.POINTER(ctypes.c_void_p),
+        ]
+        self._args = (ctypes.c_void_p * max(self.n_in, 1))()
+        self._res = (ctypes.c_void_p * max(self.n_out, 1))()
+        self._strides = (ctypes.c_long * max(self.n_in, 1))()
+        # Fixed buffers for the one-sample fast path: their addresses never change.
+        self._in1 = [np.empty(s) for s in self.in_sizes]
+        self._out1 = [np.empty(s) for s in self.out_sizes]
+        self._args1 = (ctypes.c_void_p * max(self.n_in, 1))(*[a.ctypes.data for a in self._in1])
+        self._res1 = (ctypes.c_void_p * max(self.n_out, 1))(*[o.ctypes.data for o in self._out1])
+        self._strides1 = (ctypes.c_long * max(self.n_in, 1))()
+
+    def call1(self, *inputs) -> list[np.ndarray]:
+        """Evaluate one sample through fixed buffers (the low-overhead path); returns fresh arrays."""
+        if len(inputs) != self.n_in:
+            raise TypeError(f"{self.name} takes {self.n_in} inputs, got {len(inputs)}")
+        for buf, x in zip(self._in1, inputs):
+            buf[:] = x
+        status = self._batch(1, self._args1, self._strides1, self._res1)
+        if status != 0:
+            raise RuntimeError(f"{self.name}: generated C returned status {status}")
+        return [o.copy() for o in self._out1]
+
+    def __call__(self, *inputs: np.ndarray, n: int | None = None) -> list[np.ndarray]:
+        """Evaluate for ``n`` samples (``None``: one sample).
+
+        Each input is either ``(nnz_in,)`` (shared by all samples) or ``(n, nnz_in)``; the
+        arrays are used as given when they are C-contiguous float64. Returns one array per
+        output, shaped ``(n, nnz_out)`` (or ``(nnz_out,)`` for one sample), column-major
+        flattening for matrix outputs as in CasADi.
+        """
+        if len(inputs) != self.n_in:
+            raise TypeError(f"{self.name} takes {self.n_in} inputs, got {len(inputs)}")
+        count = 1 if n is None else int(n)
+        keep = []
+        for i, x in enumerate(inputs):
+            a = np.ascontiguousarray(x, dtype=np.float64)
+            keep.append(a)
+            self._args[i] = a.ctypes.data
+            self._strides[i] = 0 if a.ndim <= 1 else self.in_sizes[i]
+        outs = []
+        for j in range(self.n_out):
+            o = np.empty((count, self.out_sizes[j]) if n is not None else self.out_sizes[j])
+            outs.append(o)
+            self._res[j] = o.ctypes.data
+        status = self._batch(count, self._args, self._strides, self._res)
+        if status != 0:
+            raise RuntimeError(f"{self.name}: generated C returned status {status}")
+        return outs
+
+
+def compile_functions(functions: dict[str, ca.Function], name: str) -> dict[str, CompiledFunction]:
+    """Generate, compile (cached by content hash) and load ``functions``; return their C evaluators.
+
+    Parameters
+    ----------
+    functions : dict
+        Name -> casadi.Function; each Function's own name is its C symbol.
+    name : str
+        A label for the library file (a C identifier).
+    """
+    with tempfile.TemporaryDirectory() as tmp:
+        c_path = generate_c(list(functions.values()), name, Path(tmp))
+        source = c_path.read_text()
+    cc = c_compiler()
+    key = hashlib.sha256(
+        (source + "\0" + cc + " " + " ".join(_CFLAGS) + "\0" + ca.__version__).encode()
+    ).hexdigest()[:20]
+    folder = cache_dir() / "lib" / f"{name}-{key}"
+    lib_path = folder / f"{name}.so"
+    if not lib_path.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        src = folder / f"{name}.c"
+        src.write_text(source)
+        # Compile to a private name, then rename: concurrent builders never see a partial library.
+        tmp_lib = folder / f".{name}.{os.getpid()}.so"
+        compile_shared([src], tmp_lib)
+        os.replace(tmp_lib, lib_path)
+    library = ctypes.CDLL(str(lib_path))
+    return {key_: CompiledFunction(library, f) for key_, f in functions.items()}

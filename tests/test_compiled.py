@@ -1,0 +1,79 @@
+"""Generated C against the symbolic Functions, the batch driver and the build cache."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from conftest import random_states
+from symbolic import compiled
+
+
+def _random_inputs(robot, name, n, rng):
+    f = robot.functions[name]
+    pose, vel, acc = random_states(robot, n, seed=int(rng.integers(1 << 30)))
+    by_name = {"pose": pose, "vel": vel, "acc": acc, "Qm": 20 + 5 * rng.standard_normal((n, 6)),
+               "q": robot.ik(pose) + 1e-3 * rng.standard_normal((n, 6)),
+               "payload_mass": rng.uniform(0.5, 4.0, (n, 1)), "viscous": rng.uniform(0, 5, (n, 6)),
+               "coulomb": rng.uniform(0, 2, (n, 6))}
+    return [by_name[f.name_in(i)] for i in range(f.n_in())]
+
+
+@pytest.mark.parametrize("name", ["in_out", "ik", "jacobian", "actuators", "fk_residual", "mass_matrix", "energy",
+                                  "inverse_dynamics", "forward_dynamics"])
+def test_generated_c_equals_symbolic(robot, name):
+    rng = np.random.default_rng(abs(hash(name)) % 1000)
+    n = 7
+    inputs = _random_inputs(robot, name, n, rng)
+    f = robot.functions[name]
+    c_out = robot.compiled[name](*inputs, n=n)
+    for k in range(n):
+        sym = f(*[x[k] for x in inputs])
+        sym = sym if isinstance(sym, (list, tuple)) else [sym]
+        for j, s in enumerate(sym):
+            ref = np.array(s).ravel(order="F")
+            np.testing.assert_allclose(c_out[j][k], ref, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(ref).max()))
+        one = robot.compiled[name].call1(*[x[k] for x in inputs])
+        for j in range(len(one)):
+            np.testing.assert_array_equal(one[j], c_out[j][k])
+
+
+def test_batch_shares_stride_zero_inputs(robot):
+    pose, vel, acc = random_states(robot, 5, seed=3)
+    f = robot.compiled["inverse_dynamics"]
+    z = np.zeros(6)
+    shared = f(pose, vel, acc, np.array([2.5]), z, z, n=5)[0]
+    per_sample = f(pose, vel, acc, np.full((5, 1), 2.5), np.zeros((5, 6)), np.zeros((5, 6)), n=5)[0]
+    np.testing.assert_array_equal(shared, per_sample)
+
+
+def test_cache_is_reused_and_keyed_by_content(tmp_path, monkeypatch):
+    monkeypatch.setenv("PGK_COSIM_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("sq_test", [x], [x * x], ["x"], ["y"])
+    first = compiled.compile_functions({"sq": f}, "cache_probe")
+    libs = list((tmp_path / "lib").glob("cache_probe-*/cache_probe.so"))
+    assert len(libs) == 1
+    mtime = libs[0].stat().st_mtime_ns
+    again = compiled.compile_functions({"sq": f}, "cache_probe")
+    assert libs[0].stat().st_mtime_ns == mtime  # no recompilation
+    np.testing.assert_allclose(again["sq"](np.array([3.0, -2.0]))[0], [9.0, 4.0])
+    np.testing.assert_allclose(first["sq"].call1([1.5, 2.0])[0], [2.25, 4.0])
+    g = ca.Function("sq_test", [x], [x * x + 1], ["x"], ["y"])
+    compiled.compile_functions({"sq": g}, "cache_probe")
+    assert len(list((tmp_path / "lib").glob("cache_probe-*/cache_probe.so"))) == 2
+
+
+def test_compiler_error_is_reported(tmp_path):
+    bad = tmp_path / "bad.c"
+    bad.write_text("int f( { return 0; }\n")
+    with pytest.raises(RuntimeError, match=r"C compilation failed .*bad.c"):
+        compiled.compile_shared([bad], tmp_path / "bad.so")
+
+
+def test_wrong_input_count(robot):
+    with pytest.raises(TypeError, match="ik takes 1 inputs, got 2"):
+        robot.compiled["ik"](np.zeros(6), np.zeros(6))
+    with pytest.raises(TypeError, match="ik takes 1 inputs, got 2"):
+        robot.compiled["ik"].call1(np.zeros(6), np.zeros(6))
