@@ -30,7 +30,10 @@ def _path(pose, vel, acc):
 def _dEdt(robot, pose, vel, acc, h=1e-4, **kw):
     """d/dt (T + V) along the quadratic path through (pose, vel, acc), by central differences."""
     p = _path(pose, vel, acc)
-    E = lambda t: sum(robot.energy(p(t), vel + acc * t, **kw))  # noqa: E731
+
+    def E(t):
+        return sum(robot.energy(p(t), vel + acc * t, **kw))
+
     return (E(h) - E(-h)) / (2 * h), abs(E(0.0))
 
 
@@ -90,8 +93,13 @@ def _newton_euler(robot, pose, vel, acc, h=1e-4):
     sliders on their rails; all kinematic rates by central differences of the geometry."""
     p = robot.params
     path = _path(pose, vel, acc)
-    R = lambda t: R_of(path(t)[3:])  # noqa: E731
-    com = lambda t: path(t)[:3] + R(t) @ p.platform_com  # noqa: E731
+
+    def R(t):
+        return R_of(path(t)[3:])
+
+    def com(t):
+        return path(t)[:3] + R(t) @ p.platform_com
+
     a_G = (com(h) - 2 * com(0) + com(-h)) / h**2
 
     def omega(t):
@@ -104,7 +112,10 @@ def _newton_euler(robot, pose, vel, acc, h=1e-4):
     M = p.total_mass
     force = M * (a_G + np.array([0, 0, p.gravity]))
     torque = I @ w_dot + np.cross(w, I @ w)
-    q = lambda t: robot.ik(path(t))  # noqa: E731
+
+    def q(t):
+        return robot.ik(path(t))
+
     q0 = q(0.0)
     q_ddot = (q(h) - 2 * q0 + q(-h)) / h**2
     P = pose[:3] + (R(0) @ p.platform_points.T).T
