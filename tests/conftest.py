@@ -2,10 +2,34 @@
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import os
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from symbolic.pgk6 import Robot
+
+
+def _use_pip_tbb() -> None:
+    """Ecos (ecospy), an independent FMI importer of the tests, links oneTBB (libtbb.so.12).
+
+    Without the system library, use the one of PyPI's ``tbb`` package (a test dependency) from the
+    environment's ``lib`` folder: preload it for this process and put the folder on the library
+    path of the importer subprocesses.
+    """
+    if ctypes.util.find_library("tbb"):
+        return
+    lib = Path(sys.prefix) / "lib"
+    if (lib / "libtbb.so.12").is_file():
+        ctypes.CDLL(str(lib / "libtbb.so.12"), mode=ctypes.RTLD_GLOBAL)
+        os.environ["LD_LIBRARY_PATH"] = os.pathsep.join(filter(None, [str(lib), os.environ.get("LD_LIBRARY_PATH")]))
+
+
+_use_pip_tbb()
 
 
 @pytest.fixture(scope="session")
