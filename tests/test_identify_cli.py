@@ -1,0 +1,139 @@
+"""``cosim identify`` and ``cosim study`` (cosim/commands/identify.py): files written, ranges in samples and
+seconds, validated ONNX, and clear errors that leave no partial files."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from cosim.commands import identify
+from cosim.datafiles import write_csv, write_npz
+from cosim.narx import NARX
+from cosim import fann
+from cosim.onnx_export import load_onnx
+
+
+def teacher_data(N, seed=0):
+    """Data of a known NARX network (2 inputs, 2 outputs, lags 1/1)."""
+    rng = np.random.default_rng(seed)
+    w = fann.init_weights(4, 4, 2, 123)
+    w["W2"] *= 0.6
+    t = np.arange(N)
+    U = np.column_stack([np.sin(0.05 * t) + 0.3 * rng.standard_normal(N),
+                         np.cos(0.031 * t) + 0.3 * rng.standard_normal(N)])
+    Y = np.zeros((N, 2))
+    for k in range(1, N):
+        Y[k] = fann.forward(w, np.concatenate([U[k - 1], Y[k - 1]])[None], "tanh")[0]
+    return U, Y
+
+
+def run(argv):
+    parser = argparse.ArgumentParser(prog="cosim")
+    identify.add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args([str(a) for a in argv])
+    return args.func(args)
+
+
+@pytest.fixture()
+def csv_file(tmp_path):
+    U, Y = teacher_data(500)
+    t = 0.01 * np.arange(500)
+    cols = {"t": t, "u1": U[:, 0], "u2": U[:, 1], "y1": Y[:, 0], "y2": Y[:, 1]}
+    units = {"t": "s", "u1": "V", "u2": "V", "y1": "N", "y2": "N"}
+    return write_csv(tmp_path / "data.csv", cols, units), cols, units
+
+
+def test_identify_writes_validated_model(csv_file, tmp_path):
+    path, cols, _ = csv_file
+    out = tmp_path / "out"
+    rc = run(["identify", path, "--inputs", "u1,u2", "--outputs", "y1,y2", "--input-lags", "1", "--output-lags", "1",
+              "--hidden", "4", "--activation", "tanh", "--method", "lm", "--max-iter", "30",
+              "--train-range", "0s:3s", "--validate-range", "3s:", "--out", out])
+    assert rc == 0
+    assert sorted(p.name for p in out.iterdir()) == ["model.json", "model.npz", "model.onnx", "model_float64.onnx",
+                                                     "report.md"]
+    model = NARX.load(out / "model.json")
+    np.testing.assert_array_equal(NARX.load(out / "model.npz").weights_["W1"], model.weights_["W1"])
+    assert model.output_units_ == ("N", "N") and model.input_names_ == ("u1", "u2")
+    U = np.column_stack([cols["u1"], cols["u2"]])
+    Y = np.column_stack([cols["y1"], cols["y2"]])
+    X, _ = model.spec_.build(U[300:], Y[300:])
+    onnx_model = load_onnx(out / "model_float64.onnx", expect=model)
+    np.testing.assert_allclose(onnx_model.predict(X), model.predict(U[300:], Y[300:]), rtol=1e-12)
+    report = (out / "report.md").read_text()
+    assert "Training range" in report and "Validation range" in report
+    assert "SNR one-step" in report and "SNR free-run" in report
+    assert "Training samples 0:300, validation samples 300:500" in report
+    # the validation one-step SNR of the report is the model's
+    s = model.score(U[300:], Y[300:])
+    assert f"{s['one_step'].snr_med_db:.2f}" in report and f"{s['free_run'].snr_med_db:.2f}" in report
+
+
+def test_identify_reads_npz_with_sample_ranges(tmp_path):
+    U, Y = teacher_data(200)
+    path = write_npz(tmp_path / "d.npz", {"a": U[:, 0], "b": U[:, 1], "c": Y[:, 0]})
+    out = tmp_path / "o"
+    assert run(["identify", path, "--inputs", "a,b", "--outputs", "c", "--input-lags", "2,1", "--output-lags", "1",
+                "--method", "online", "--max-iter", "3", "--learning-rate", "0.1", "--train-range", ":150",
+                "--out", out]) == 0
+    model = NARX.load(out / "model.json")
+    assert model.spec_.input_lags == (2, 1)
+    assert "no validation range given" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(inputs="u1,nope"), r"column\(s\) \['nope'\] not in the data"),
+    (dict(nan=True), "'u2' has 1 NaN"),
+    (dict(train="0:3", lags="5"), "lags need at least 6"),
+    (dict(ragged=True), "header columns|ragged"),
+    (dict(lags="1,2,3"), "one entry per channel"),
+    (dict(train="10:5"), "0 <= a < b"),
+    (dict(train="1s:20"), "mixes samples and seconds"),
+    (dict(outputs="y1,u1"), "both inputs and outputs"),
+])
+def test_identify_errors_leave_no_files(csv_file, tmp_path, change, match):
+    path, cols, units = csv_file
+    if change.get("nan"):
+        cols = dict(cols, u2=cols["u2"].copy())
+        cols["u2"][17] = np.nan
+        path = write_csv(tmp_path / "nan.csv", cols, units)
+    if change.get("ragged"):
+        lines = path.read_text().splitlines()
+        lines[5] = ",".join(lines[5].split(",")[:-1])
+        path = tmp_path / "ragged.csv"
+        path.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    before = set(tmp_path.iterdir())
+    with pytest.raises(ValueError, match=match):
+        run(["identify", path, "--inputs", change.get("inputs", "u1,u2"), "--outputs", change.get("outputs", "y1,y2"),
+             "--input-lags", change.get("lags", "1"), "--train-range", change.get("train", "0:400"),
+             "--method", "lm", "--max-iter", "2", "--out", out])
+    assert not out.exists()
+    assert set(tmp_path.iterdir()) == before  # no temporary folders left behind
+
+
+def test_parse_range_units():
+    t = 0.5 * np.arange(10)
+    assert identify.parse_range("1s:3s", 10, t, "r") == slice(2, 6)
+    assert identify.parse_range(":4", 10, None, "r") == slice(0, 4)
+    assert identify.parse_range(None, 10, None, "r") == slice(0, 10)
+    with pytest.raises(ValueError, match="no time column"):
+        identify.parse_range("1s:2s", 10, None, "r")
+    with pytest.raises(ValueError, match="selects no samples"):
+        identify.parse_range("100s:200s", 10, t, "r")
+
+
+def test_study_command_quick(paper_trajs, tmp_path, capsys):
+    data = tmp_path / "trajectories.npz"
+    np.savez(data, pose=np.stack([t.pose[:250] for t in paper_trajs]), Qm=np.stack([t.Qm[:250] for t in paper_trajs]))
+    out = tmp_path / "study"
+    assert run(["study", "--quick", "--data", data, "--scheduler", "sync", "--no-progress", "--weight-sets", "2",
+                "--out", out]) == 0
+    text = capsys.readouterr().out
+    assert "tanh: gamma =" in text and "rbf: gamma =" in text
+    assert (out / "report.md").is_file() and (out / "success_gamma_tanh.png").is_file()
+    assert any((out / "tasks").glob("*.npz"))
+    with pytest.raises(FileNotFoundError):
+        run(["study", "--quick", "--data", tmp_path / "missing.npz", "--scheduler", "sync", "--out", out])
