@@ -1,0 +1,247 @@
+"""Blocks around the NARX inverse model: the on-line identifier and the ONNX feedforward.
+
+* :class:`IdentifierBlock` runs the paper's estimation-and-identification algorithm in the
+  loop: at every sample it *estimates* ``y_hat(k)`` with the current weights, then
+  *identifies* (one back-propagation step on the measured ``y(k)``), through
+  :meth:`cosim.narx.NARX.partial_fit`. Samples are buffered and handed to ``partial_fit``
+  in chunks of ``chunk`` samples; the NARX contract makes chunked feeding equal to
+  feeding sample by sample, so the chunk only trades latency of the estimate output for
+  Python overhead.
+* :class:`NarxOnnxBlock` evaluates an exported NARX network (``cosim.onnx_export``) with
+  onnxruntime at every communication point, keeping the regressor delay line itself
+  (the call convention of :class:`cosim.onnx_export.NarxStream`: at sample ``k`` it uses
+  ``u(k)`` and ``y(k-1)``), with pre-allocated, bound buffers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cosim.blocks import Block, Port, Status
+
+__all__ = ["IdentifierBlock", "NarxOnnxBlock"]
+
+
+class IdentifierBlock(Block):
+    """On-line NARX identification as a block (a sampling block: it learns the pair ``u(t_k), y(t_k)``).
+
+    Parameters
+    ----------
+    name : str
+    estimator : cosim.narx.NARX
+        An unfitted estimator with ``method="online"`` and ``scaling="none"`` (the block
+        scales the channels with the ranges below, so that the first samples do not fix the
+        scaling).
+    input_range, output_range : (array_like, array_like)
+        ``(low, high)`` per input channel (e.g. the pose, m / rad) and per output channel
+        (motor forces, N) of the expected operating range; channels are mapped to [-1, 1].
+    input_units, output_units : str or tuple of str
+        Port units.
+    chunk : int
+        Samples per ``partial_fit`` call (>= 1).
+    rate : int
+        Multiple of the base step at which samples are taken.
+
+    Ports
+    -----
+    inputs ``u`` (measured exogenous channels), ``y`` (measured outputs); output ``y_hat``:
+    the latest on-line estimate (made before the update), held between chunks; NaN until the
+    first estimate.
+
+    Attributes
+    ----------
+    estimates_ : numpy.ndarray, shape (n_samples, n_y)
+        Every estimate since the block was made (over all runs), aligned with ``targets_``
+        (raw units).
+    targets_ : numpy.ndarray
+        The measured outputs the estimates were made for.
+    """
+
+    def __init__(self, name: str, estimator, *, input_range, output_range, input_units="", output_units="",
+                 chunk: int = 100, rate: int = 1):
+        lo_u, hi_u = (np.asarray(v, dtype=float).ravel() for v in input_range)
+        lo_y, hi_y = (np.asarray(v, dtype=float).ravel() for v in output_range)
+        for what, lo, hi in (("input_range", lo_u, hi_u), ("output_range", lo_y, hi_y)):
+            if lo.shape != hi.shape or lo.size == 0 or not np.all(np.isfinite(lo) & np.isfinite(hi)) or np.any(hi <= lo):
+                raise ValueError(f"block {name!r}: {what} must be (low, high) arrays of equal size with high > low, "
+                                 f"got low={lo}, high={hi}")
+        if getattr(estimator, "method", None) != "online" or getattr(estimator, "scaling", None) != "none":
+            raise ValueError(f"block {name!r}: estimator must be a NARX with method='online' and scaling='none', got "
+                             f"method={getattr(estimator, 'method', None)!r}, scaling={getattr(estimator, 'scaling', None)!r}")
+        if not isinstance(chunk, int) or chunk < 1:
+            raise ValueError(f"block {name!r}: chunk must be an integer >= 1, got {chunk!r}")
+        n_u, n_y = lo_u.size, lo_y.size
+        self.samples_inputs = True
+        super().__init__(name, [Port("u", n_u, input_units), Port("y", n_y, output_units)],
+                         [Port("y_hat", n_y, output_units)], feedthrough=False, rate=rate)
+        self.estimator = estimator
+        self._u_off, self._u_sc = (hi_u + lo_u) / 2, (hi_u - lo_u) / 2
+        self._y_off, self._y_sc = (hi_y + lo_y) / 2, (hi_y - lo_y) / 2
+        self.chunk = chunk
+        self._U = np.zeros((chunk, n_u))
+        self._Y = np.zeros((chunk, n_y))
+        self._n = 0
+        self._est: list[np.ndarray] = []
+        self._tgt: list[np.ndarray] = []
+
+    def setup(self, t0, h, n_steps):
+        # the estimator and the record of estimates carry over from run to run (passes)
+        self._reset_inputs()
+        self._n = 0
+        self.y[:] = np.nan
+
+    def step(self, t, h):
+        i = self._n
+        self._U[i] = (self.u[: self._U.shape[1]] - self._u_off) / self._u_sc
+        self._Y[i] = (self.u[self._U.shape[1]:] - self._y_off) / self._y_sc
+        self._n = i + 1
+        if self._n == self.chunk:
+            self._flush()
+        return Status.OK
+
+    def _flush(self):
+        n = self._n
+        if n == 0:
+            return
+        # copies: the estimator keeps the last samples as history, and the buffers are reused
+        self.estimator.partial_fit(self._U[:n].copy(), self._Y[:n].copy())
+        est = self.estimator.online_estimates_
+        if est is not None and len(est):
+            est = self._y_off + self._y_sc * est
+            k = len(est)
+            tgt = self._y_off + self._y_sc * self._Y[n - k:n]
+            self._est.append(est.copy())
+            self._tgt.append(tgt.copy())
+            self.y[:] = est[-1]
+        self._n = 0
+
+    @property
+    def estimates_(self) -> np.ndarray:
+        return np.vstack(self._est) if self._est else np.zeros((0, self.n_y))
+
+    @property
+    def targets_(self) -> np.ndarray:
+        return np.vstack(self._tgt) if self._tgt else np.zeros((0, self.n_y))
+
+    def close(self):
+        # the samples of an incomplete chunk are learned too
+        if self._n and hasattr(self, "estimator"):
+            self._flush()
+
+    def fitted_model(self):
+        """The identified model in raw units (the block's scaling folded into the saved-model format).
+
+        Returns
+        -------
+        cosim.narx.NARX
+            A new estimator, ready for ``save`` and ``cosim.onnx_export.export_onnx``.
+        """
+        from cosim.narx import NARX
+
+        d = self.estimator.to_dict()
+        d["input_offset"] = [float(v) for v in self._u_off]
+        d["input_scale"] = [float(v) for v in self._u_sc]
+        d["output_offset"] = [float(v) for v in self._y_off]
+        d["output_scale"] = [float(v) for v in self._y_sc]
+        return NARX.from_dict(d)
+
+
+class NarxOnnxBlock(Block):
+    """A NARX network exported to ONNX, evaluated in the loop (e.g. as feedforward).
+
+    Parameters
+    ----------
+    path : path-like
+        ONNX file written by :func:`cosim.onnx_export.export_onnx` (validated on load).
+    name : str
+    feedback : {"free-run", "measured"}
+        Where ``y(k-1)`` of the regressor comes from: the block's own previous output
+        (free-run / parallel), or the input port ``y_meas`` (series-parallel).
+    u0, y0 : array_like, optional
+        Values of the past inputs and outputs before the start (default zeros), e.g. the
+        start pose and the forces that hold the robot there.
+
+    Ports
+    -----
+    inputs ``u`` (n_u, the model's input units) and, with ``feedback="measured"``, ``y_meas``;
+    output ``y_hat`` (n_y). ``y_hat`` depends directly on ``u`` only when the model's input
+    delay is 0 on some channel.
+    """
+
+    def __init__(self, path, name: str, *, feedback: str = "free-run", u0=None, y0=None, rate: int = 1):
+        import onnxruntime as ort
+
+        from cosim.onnx_export import load_onnx
+
+        if feedback not in ("free-run", "measured"):
+            raise ValueError(f"block {name!r}: feedback must be 'free-run' or 'measured', got {feedback!r}")
+        self.model = load_onnx(path)
+        spec, meta = self.model.spec, self.model.meta
+        n_u, n_y = spec.n_inputs, spec.n_outputs
+        uu = meta.get("input_units") or [""] * n_u
+        yu = meta.get("output_units") or [""] * n_y
+        uu = tuple(u or "" for u in uu)
+        yu = tuple(u or "" for u in yu)
+        ins = [Port("u", n_u, uu)]
+        if feedback == "measured":
+            ins.append(Port("y_meas", n_y, yu))
+        zero_delay = any(lag == 0 for _, lag in spec.input_columns)
+        super().__init__(name, ins, [Port("y_hat", n_y, yu)], feedthrough={"y_hat": ["u"]} if zero_delay else False,
+                         rate=rate)
+        self.samples_inputs = True
+        self.feedback = feedback
+        self.y0 = np.zeros(n_y) if y0 is None else np.asarray(y0, dtype=float).reshape(-1)
+        if self.y0.shape != (n_y,):
+            raise ValueError(f"block {name!r}: y0 must have {n_y} values, got {self.y0.shape}")
+        self.u0 = np.zeros(n_u) if u0 is None else np.asarray(u0, dtype=float).reshape(-1)
+        if self.u0.shape != (n_u,):
+            raise ValueError(f"block {name!r}: u0 must have {n_u} values, got {self.u0.shape}")
+        L_u = max(spec.input_history, 1) + 1
+        L_y = max(spec.output_history, 1)
+        dt = self.model.dtype
+        # delay lines in the network's dtype, so the regressor is gathered with np.take(out=...)
+        self._ul = np.zeros((L_u, n_u), dtype=dt)  # row j = u(k-j)
+        self._yl = np.zeros((L_y, n_y), dtype=dt)  # row j = y(k-1-j)
+        self._ulf = self._ul.reshape(-1)
+        self._ylf = self._yl.reshape(-1)
+        self._iu = np.array([j * n_u + c for c, j in spec.input_columns], dtype=np.intp)
+        self._iy = np.array([(j - 1) * n_y + c for c, j in spec.output_columns], dtype=np.intp)
+        self._nxu = self._iu.size
+        self._x = np.zeros((1, spec.n_features), dtype=dt)
+        self._xu = self._x[0, : self._nxu]
+        self._xy = self._x[0, self._nxu:]
+        self._out = np.zeros((1, n_y), dtype=dt)
+        sess = self.model.session
+        self._binding = sess.io_binding()
+        self._binding.bind_ortvalue_input("regressor", ort.OrtValue.ortvalue_from_numpy(self._x))
+        self._binding.bind_ortvalue_output("y_hat", ort.OrtValue.ortvalue_from_numpy(self._out))
+        self._sess = sess
+
+    def setup(self, t0, h, n_steps):
+        self._reset_inputs()
+        self._ul[:] = self.u0
+        self._yl[:] = self.y0
+        if self.has_feedthrough:
+            self.y[:] = self.y0
+        else:
+            self._predict()
+
+    def _predict(self):
+        np.take(self._ulf, self._iu, out=self._xu)
+        np.take(self._ylf, self._iy, out=self._xy)
+        self._sess.run_with_iobinding(self._binding)
+        self.y[:] = self._out[0]
+
+    def evaluate(self, t):
+        self._ul[0] = self.u[: self._ul.shape[1]]
+        self._predict()
+
+    def step(self, t, h):
+        nu = self._ul.shape[1]
+        self._ul[0] = self.u[:nu]
+        self._ul[1:] = self._ul[:-1].copy()  # in place: the flat views stay valid
+        self._yl[1:] = self._yl[:-1].copy()
+        self._yl[0] = self.y if self.feedback == "free-run" else self.u[nu:]
+        if not self.has_feedthrough:
+            self._predict()  # y_hat(k+1) uses u(k), y(k) and older samples only
+        return Status.OK

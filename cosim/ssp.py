@@ -1,0 +1,223 @@
+"""SSP 1.0 export and import of systems made of FMU blocks (``SystemStructure.ssd`` + ``resources/*.fmu`` in a zip).
+
+Export (:func:`export_ssp`) writes one ``ssd:Component`` per :class:`~cosim.blocks.FMUBlock`
+(``source="resources/<file>.fmu"``), one ``ssd:Connector`` per scalar FMU input / output with
+its unit, one ``ssd:Connection`` per scalar connection (vector ports are expanded into their
+variables), the block's parameter values as an inline ``ssd:ParameterBindings`` /
+``ssv:ParameterSet``, and the experiment as ``ssd:DefaultExperiment`` with the macro step in an
+annotation (``type="org.pgk-cosim.experiment"``). Only FMU blocks can be exported: a Python or
+ONNX block has no SSP representation and is refused with its name.
+
+Import (:func:`import_ssp`) reads such a file (or any SSP 1.0 file whose components are FMUs,
+connectors Real and parameters inline Real / Integer values), extracts the FMUs to a folder
+and returns the :class:`~cosim.master.System` (scalar ports), the experiment and the folder.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from cosim.blocks import FMUBlock
+from cosim.master import System
+
+__all__ = ["export_ssp", "import_ssp", "SSPExperiment", "NS"]
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+}
+_ANNOTATION = "org.pgk-cosim.experiment"
+for _p, _u in NS.items():
+    ET.register_namespace(_p, _u)
+
+
+@dataclass(frozen=True)
+class SSPExperiment:
+    """``start_time``, ``stop_time`` and ``step_size`` (s) of an SSP file (``step_size`` None if absent)."""
+
+    start_time: float = 0.0
+    stop_time: float | None = None
+    step_size: float | None = None
+
+
+def _q(prefix, tag):
+    return f"{{{NS[prefix]}}}{tag}"
+
+
+def _scalar_names(block: FMUBlock, port: str) -> list[str]:
+    return block.port_variables[port]
+
+
+def export_ssp(system: System, path, *, name: str = "system", start_time: float = 0.0,
+               stop_time: float | None = None, step_size: float | None = None,
+               parameter_set: str = "initialValues") -> Path:
+    """Write ``system`` as an SSP 1.0 archive.
+
+    Parameters
+    ----------
+    system : cosim.master.System
+        Every block must be an :class:`~cosim.blocks.FMUBlock` (co-simulation).
+    path : path-like
+        The ``.ssp`` file to write.
+    name : str
+        System name.
+    start_time, stop_time, step_size : float
+        Default experiment (s).
+    parameter_set : str
+        Name of the parameter sets (one per component, the same name everywhere, so that an
+        engine that applies parameter sets by name, such as Ecos or libcosim, applies them all).
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    system.check()
+    bad = [f"{b.name} ({type(b).__name__})" for b in system.blocks.values() if not isinstance(b, FMUBlock)]
+    if bad:
+        raise ValueError(f"SSP export needs FMU blocks only; these blocks have no SSP form: {bad}")
+    if step_size is not None and not step_size > 0:
+        raise ValueError(f"step_size must be > 0 s, got {step_size!r}")
+    path = Path(path)
+    root = ET.Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": name})
+    sysel = ET.SubElement(root, _q("ssd", "System"), {"name": name})
+    elements = ET.SubElement(sysel, _q("ssd", "Elements"))
+    resources = {}
+    units = set()
+    by_path = {}
+    for b in system.blocks.values():
+        key = b.path.resolve()
+        if key not in by_path:
+            fname = b.path.name if b.path.name not in resources else f"{b.name}_{b.path.name}"
+            by_path[key] = fname
+            resources[fname] = b.path
+        fname = by_path[key]
+        comp = ET.SubElement(elements, _q("ssd", "Component"),
+                             {"name": b.name, "type": "application/x-fmu-sharedlibrary", "source": f"resources/{fname}"})
+        conns = ET.SubElement(comp, _q("ssd", "Connectors"))
+        for kind, ports in (("input", b.inputs), ("output", b.outputs)):
+            for port in ports:
+                names = _scalar_names(b, port.name)
+                unit = port.unit if isinstance(port.unit, tuple) else (port.unit,) * port.size
+                for var, u in zip(names, unit):
+                    c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": var, "kind": kind})
+                    ET.SubElement(c, _q("ssc", "Real"), {"unit": u} if u else {})
+                    if u:
+                        units.add(u)
+        if b.parameters:
+            pb = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
+            binding = ET.SubElement(pb, _q("ssd", "ParameterBinding"))
+            values = ET.SubElement(binding, _q("ssd", "ParameterValues"))
+            pset = ET.SubElement(values, _q("ssv", "ParameterSet"), {"version": "1.0", "name": parameter_set})
+            params = ET.SubElement(pset, _q("ssv", "Parameters"))
+            for key, val in b.parameters.items():
+                p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": key})
+                if key in b.integer_parameters:
+                    ET.SubElement(p, _q("ssv", "Integer"), {"value": str(int(val))})
+                else:
+                    ET.SubElement(p, _q("ssv", "Real"), {"value": repr(float(val))})
+    connections = ET.SubElement(sysel, _q("ssd", "Connections"))
+    blocks = system.blocks
+    for src, dst in system.connections:
+        (sb, sp), (db, dp) = src.split("."), dst.split(".")
+        for a, z in zip(_scalar_names(blocks[sb], sp), _scalar_names(blocks[db], dp)):
+            ET.SubElement(connections, _q("ssd", "Connection"),
+                          {"startElement": sb, "startConnector": a, "endElement": db, "endConnector": z})
+    if units:
+        ue = ET.SubElement(root, _q("ssd", "Units"))
+        for u in sorted(units):
+            ET.SubElement(ue, _q("ssc", "Unit"), {"name": u})
+    exp_attrs = {"startTime": repr(float(start_time))}
+    if stop_time is not None:
+        exp_attrs["stopTime"] = repr(float(stop_time))
+    exp = ET.SubElement(root, _q("ssd", "DefaultExperiment"), exp_attrs)
+    if step_size is not None:
+        ann = ET.SubElement(ET.SubElement(exp, _q("ssc", "Annotations")), _q("ssc", "Annotation"), {"type": _ANNOTATION})
+        ET.SubElement(ann, "Experiment", {"stepSize": repr(float(step_size))})
+    xml = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("SystemStructure.ssd", xml)
+        for fname, src in resources.items():
+            zf.write(src, f"resources/{fname}")
+    return path
+
+
+def import_ssp(path, *, extract_to=None) -> tuple[System, SSPExperiment, Path]:
+    """Read an SSP 1.0 archive into a :class:`~cosim.master.System` of FMU blocks.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.ssp`` file.
+    extract_to : path-like, optional
+        Folder for the FMUs (default: a new temporary folder, returned so the caller can
+        remove it).
+
+    Returns
+    -------
+    system : cosim.master.System
+        One :class:`~cosim.blocks.FMUBlock` per component, named like it, with scalar ports.
+    experiment : SSPExperiment
+    folder : pathlib.Path
+        Where the FMUs were extracted.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"SSP file {str(path)!r} does not exist")
+    try:
+        zf = zipfile.ZipFile(path)
+    except zipfile.BadZipFile:
+        raise ValueError(f"{str(path)!r} is not an SSP archive (not a zip file)") from None
+    with zf:
+        if "SystemStructure.ssd" not in zf.namelist():
+            raise ValueError(f"{str(path)!r} has no SystemStructure.ssd")
+        folder = Path(tempfile.mkdtemp(prefix="cosim_ssp_")) if extract_to is None else Path(extract_to)
+        folder.mkdir(parents=True, exist_ok=True)
+        root = ET.fromstring(zf.read("SystemStructure.ssd"))
+        sysel = root.find("ssd:System", NS)
+        if sysel is None:
+            raise ValueError(f"{str(path)!r}: SystemStructure.ssd has no ssd:System element")
+        blocks = []
+        for comp in sysel.findall("ssd:Elements/ssd:Component", NS):
+            cname, source = comp.get("name"), comp.get("source")
+            ctype = comp.get("type", "application/x-fmu-sharedlibrary")
+            if ctype != "application/x-fmu-sharedlibrary" or not source:
+                raise ValueError(f"{str(path)!r}: component {cname!r} has type {ctype!r}; only FMU components are supported")
+            if source not in zf.namelist():
+                raise ValueError(f"{str(path)!r}: component {cname!r} refers to {source!r}, which is not in the archive")
+            target = folder / source
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(zf.read(source))
+            params = {}
+            for p in comp.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
+                                  "ssv:ParameterSet/ssv:Parameters/ssv:Parameter", NS):
+                real, integer = p.find("ssv:Real", NS), p.find("ssv:Integer", NS)
+                if real is not None:
+                    params[p.get("name")] = float(real.get("value"))
+                elif integer is not None:
+                    params[p.get("name")] = int(integer.get("value"))
+                else:
+                    raise ValueError(f"{str(path)!r}: parameter {p.get('name')!r} of {cname!r} is not Real or Integer")
+            blocks.append(FMUBlock(target, cname, parameters=params))
+        system = System(blocks)
+        for c in sysel.findall("ssd:Connections/ssd:Connection", NS):
+            system.connect(f"{c.get('startElement')}.{c.get('startConnector')}",
+                           f"{c.get('endElement')}.{c.get('endConnector')}")
+        exp = root.find("ssd:DefaultExperiment", NS)
+        experiment = SSPExperiment()
+        if exp is not None:
+            step = None
+            for ann in exp.findall("ssc:Annotations/ssc:Annotation", NS):
+                if ann.get("type") == _ANNOTATION:
+                    e = ann.find("Experiment")
+                    if e is not None and e.get("stepSize"):
+                        step = float(e.get("stepSize"))
+            stop = exp.get("stopTime")
+            experiment = SSPExperiment(float(exp.get("startTime", 0.0)), None if stop is None else float(stop), step)
+    system.check()
+    return system, experiment, folder

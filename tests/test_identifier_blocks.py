@@ -1,0 +1,106 @@
+"""The NARX blocks: ONNX feedforward against the reference streaming wrapper, on-line identifier against partial_fit."""
+
+import numpy as np
+import pytest
+
+from cosim.blocks import TableSource
+from cosim.identifier_blocks import IdentifierBlock, NarxOnnxBlock
+from cosim.master import System
+from cosim.narx import NARX
+from cosim.onnx_export import NarxStream, export_onnx
+
+
+def data(n=120, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n, dtype=float)
+    U = np.column_stack([np.sin(0.05 * t), np.cos(0.031 * t)]) + 0.01 * rng.standard_normal((n, 2))
+    Y = np.column_stack([U[:, 0] + 0.3 * np.roll(U[:, 1], 1), 2.0 * U[:, 1] ** 2])
+    return t, U, Y
+
+
+@pytest.fixture(scope="module")
+def onnx_file(tmp_path_factory):
+    t, U, Y = data()
+    model = NARX(input_lags=2, output_lags=2, input_delay=1, hidden=4, method="online", random_state=3).fit(U, Y)
+    return export_onnx(model, tmp_path_factory.mktemp("onnx") / "m.onnx")
+
+
+@pytest.mark.parametrize("feedback", ["measured", "free-run"])
+def test_onnx_block_matches_streaming_wrapper(onnx_file, feedback):
+    t, U, Y = data(60, seed=1)
+    src = TableSource("src", t, {"u": U, "y": Y})
+    blk = NarxOnnxBlock(onnx_file, "narx", feedback=feedback)
+    assert blk.feedthrough == {"y_hat": frozenset()}  # input delay 1: no direct feedthrough
+    conns = [("src.u", "narx.u")] + ([("src.y", "narx.y_meas")] if feedback == "measured" else [])
+    res = System([src, blk], conns).run(t_end=t[-1], h=1.0)
+    stream = NarxStream(onnx_file)
+    expected, prev = [], np.zeros(2)
+    for k in range(len(t)):
+        yk = stream.step(U[k], prev)
+        expected.append(yk)
+        prev = Y[k] if feedback == "measured" else yk
+    np.testing.assert_allclose(res["narx.y_hat"], np.array(expected), rtol=1e-6, atol=1e-6)
+
+
+def test_identifier_block_equals_partial_fit_on_scaled_data():
+    t, U, Y = data(200, seed=2)
+    lo_u, hi_u = U.min(0) - 0.1, U.max(0) + 0.1
+    lo_y, hi_y = Y.min(0) - 0.1, Y.max(0) + 0.1
+    kw = dict(input_lags=2, output_lags=1, input_delay=0, hidden=3, learning_rate=0.2, method="online",
+              scaling="none", random_state=5)
+    blk = IdentifierBlock("ident", NARX(**kw), input_range=(lo_u, hi_u), output_range=(lo_y, hi_y), chunk=7)
+    src = TableSource("src", t, {"u": U, "y": Y})
+    System([src, blk], [("src.u", "ident.u"), ("src.y", "ident.y")]).run(t_end=t[-1], h=1.0)
+    su, sy = (hi_u - lo_u) / 2, (hi_y - lo_y) / 2
+    ou, oy = (hi_u + lo_u) / 2, (hi_y + lo_y) / 2
+    n = len(t) - 1  # samples taken at the steps k = 0 .. n-1
+    ref = NARX(**kw).partial_fit((U[:n] - ou) / su, (Y[:n] - oy) / sy)
+    np.testing.assert_allclose(blk.estimates_, oy + sy * ref.online_estimates_, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(blk.targets_, Y[ref.max_lag_:n], rtol=1e-12, atol=1e-12)
+    raw = blk.fitted_model()
+    np.testing.assert_allclose(raw.predict(U, Y), oy + sy * ref.predict((U - ou) / su, (Y - oy) / sy),
+                               rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(estimator=NARX(method="online")), "scaling='none'"),
+    (dict(input_range=([0.0, 1.0], [0.0, 2.0])), "high > low"),
+    (dict(chunk=0), "chunk must be an integer >= 1"),
+])
+def test_identifier_block_bad_arguments(kw, match):
+    base = dict(estimator=NARX(method="online", scaling="none"), input_range=([0.0], [1.0]),
+                output_range=([0.0], [1.0]))
+    base.update(kw)
+    with pytest.raises(ValueError, match=match):
+        IdentifierBlock("ident", **base)
+
+
+def test_onnx_block_bad_arguments(onnx_file, tmp_path):
+    with pytest.raises(ValueError, match="feedback must be"):
+        NarxOnnxBlock(onnx_file, "n", feedback="closed")
+    with pytest.raises(ValueError, match="y0 must have 2 values"):
+        NarxOnnxBlock(onnx_file, "n", y0=[1.0])
+    with pytest.raises(FileNotFoundError):
+        NarxOnnxBlock(tmp_path / "none.onnx", "n")
+
+
+def test_generic_onnx_block_evaluates_its_graph_at_every_point(tmp_path):
+    import onnx
+    from onnx import TensorProto, helper
+
+    from cosim.blocks import ONNXBlock
+
+    x = helper.make_tensor_value_info("x", TensorProto.DOUBLE, [1, 3])
+    y = helper.make_tensor_value_info("y", TensorProto.DOUBLE, [1, 3])
+    graph = helper.make_graph([helper.make_node("Mul", ["x", "x"], ["y"])], "square", [x], [y])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.save(model, tmp_path / "square.onnx")
+    blk = ONNXBlock(tmp_path / "square.onnx", "sq", units={"x": "m", "y": "m2"})
+    assert [(p.name, p.size, p.unit) for p in blk.inputs] == [("x", 3, "m")] and blk.has_feedthrough
+    t = np.linspace(0.0, 1.0, 11)
+    v = np.column_stack([t, -2 * t, t ** 2])
+    res = System([TableSource("src", t, {"v": v}, units={"v": "m"}), blk], [("src.v", "sq.x")]).run(t_end=1.0, h=0.1)
+    np.testing.assert_allclose(res["sq.y"], v ** 2, rtol=1e-15, atol=1e-15)
+    with pytest.raises(ValueError, match="units given for unknown ONNX inputs/outputs"):
+        ONNXBlock(tmp_path / "square.onnx", "sq", units={"z": "m"})

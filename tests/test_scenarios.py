@@ -1,0 +1,96 @@
+"""Short runs of the shipped scenarios, with physics-meaningful assertions, and the ``cosim run`` command."""
+
+import argparse
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from cosim.scenarios import ControlOptions, IdentificationOptions, model_based_control, run_scenario
+
+
+@pytest.fixture(scope="module")
+def control_summary(tmp_path_factory):
+    out = tmp_path_factory.mktemp("c")
+    opts = replace(ControlOptions(), ident=replace(IdentificationOptions(), passes=1))
+    return out, model_based_control(out, t_end=2.0, options=opts, variants=("nominal", "payload"), progress=False)
+
+
+def test_inverse_dynamics_scenario_reproduces_python_forces(tmp_path):
+    s = run_scenario("inverse-dynamics-data", tmp_path, trajectories=[0], t_end=1.0, progress=False)
+    tr = s["trajectories"]["trajectory_1"]
+    assert tr["samples"] == 101 and tr["max_abs_error_vs_python_N"] < 1e-9 * tr["max_abs_Qm_N"] + 1e-9
+    assert (tmp_path / "trajectory_1.csv").is_file() and (tmp_path / "trajectory_1_Qm.png").is_file()
+    assert json.loads((tmp_path / "summary.json").read_text())["trajectories"]["trajectory_1"]["samples"] == 101
+
+
+def test_computed_torque_with_exact_payload_beats_pd_alone(control_summary):
+    _, s = control_summary
+    rms = s["rms"]
+    assert rms["nominal"]["pd+computed-torque"]["position_m"] < 0.2 * rms["nominal"]["pd"]["position_m"]
+    assert rms["nominal"]["pd+computed-torque"]["orientation_rad"] < 0.2 * rms["nominal"]["pd"]["orientation_rad"]
+
+
+def test_payload_mismatch_degrades_model_free_and_exact_model_tracking(control_summary):
+    _, s = control_summary
+    rms = s["rms"]
+    # 3 kg more payload: gravity sag grows for PD alone, and the nominal exact model no longer cancels it
+    assert rms["payload"]["pd"]["position_m"] > rms["nominal"]["pd"]["position_m"]
+    assert rms["payload"]["pd+computed-torque"]["position_m"] > 10 * rms["nominal"]["pd+computed-torque"]["position_m"]
+    for v in rms.values():
+        for c in v.values():
+            assert np.isfinite(c["position_m"]) and np.isfinite(c["orientation_rad"])
+
+
+def test_control_scenario_writes_its_files(control_summary):
+    out, s = control_summary
+    for name in ("summary.json", "summary.md", "tracking_error.png", "nominal/model.onnx", "nominal/narx.json",
+                 "nominal/pd.csv", "payload/pd_narx.csv", "payload/pd_computed-torque.csv"):
+        assert (out / name).is_file(), name
+    md = (out / "summary.md").read_text()
+    assert "| nominal |" in md and "| payload |" in md
+    run = s["runs"]["nominal/pd+narx"]
+    assert set(run["us_per_step_by_block"]) == {"ref", "plant", "ctrl", "narx", "ident"}
+
+
+def test_bad_scenario_arguments_raise(tmp_path):
+    with pytest.raises(ValueError, match="unknown scenario 'd'"):
+        run_scenario("d", tmp_path)
+    with pytest.raises(ValueError, match="variants must be a non-empty subset"):
+        model_based_control(tmp_path, variants=("windy",), progress=False)
+    with pytest.raises(ValueError, match="trajectories must be indices in 0..5"):
+        run_scenario("inverse-dynamics-data", tmp_path, trajectories=[9], progress=False)
+    with pytest.raises(ValueError, match=r"t_end must be in \(0, 20.0\] s"):
+        run_scenario("inverse-dynamics-data", tmp_path, trajectories=[0], t_end=30.0, progress=False)
+
+
+def test_run_command_parses_and_runs(tmp_path, capsys):
+    from cosim.commands import run as run_cmd
+
+    parser = argparse.ArgumentParser(prog="cosim")
+    run_cmd.add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["run", "inverse-dynamics-data", "--out", str(tmp_path), "--t-end", "0.5",
+                              "--no-progress"])
+    assert args.func(args) == 0
+    assert "Scenario a" in capsys.readouterr().out and (tmp_path / "summary.md").is_file()
+    args = parser.parse_args(["run", "inverse-dynamics-data", "--passes", "2"])
+    with pytest.raises(ValueError, match="--passes does not apply"):
+        args.func(args)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["run", "no-such-scenario"])
+
+
+def test_pam_feedforward_tracks_well_inside_the_motion(tmp_path):
+    s = run_scenario("pam-feedforward", tmp_path, duration=20.0, progress=False)
+    rms, span = np.array(s["tracking_rms_rad"]), np.array(s["reference_span_rad"])
+    assert np.all(rms < 0.3 * span), (rms, span)
+    assert (tmp_path / "pam_feedforward.png").is_file()
+
+
+def test_narx_identified_on_the_heavier_plant_beats_the_exact_model_with_the_wrong_payload(control_summary):
+    _, s = control_summary
+    pay = s["rms"]["payload"]
+    # position tracking: the on-line identified model has seen the 5 kg payload, the exact model assumes 2 kg
+    assert pay["pd+narx"]["position_m"] < pay["pd+computed-torque"]["position_m"]
+    assert pay["pd+narx"]["position_m"] < pay["pd"]["position_m"]

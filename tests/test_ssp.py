@@ -1,0 +1,98 @@
+"""SSP 1.0 export / import: round trip through our master, and the export run by an independent engine (Ecos)."""
+
+import json
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+
+from cosim.blocks import FMUBlock, PythonBlock
+from cosim.master import System, WiringError
+from cosim.ssp import export_ssp, import_ssp
+from fmus.build import build_fmu
+
+from test_master_fmu import first_order
+
+PARAMS_A = {"a": -1.0, "b": 2.0, "solver": 2, "rel_tol": 1e-12, "abs_tol": 1e-14}
+PARAMS_B = {"a": -3.0, "b": -1.5, "solver": 2, "rel_tol": 1e-12, "abs_tol": 1e-14}
+
+
+@pytest.fixture(scope="module")
+def two_fmus(tmp_path_factory):
+    path = build_fmu(first_order(), 2, golden=False)
+    sys_ = System([FMUBlock(path, "A", parameters=PARAMS_A), FMUBlock(path, "B", parameters=PARAMS_B)],
+                  [("B.y", "A.u"), ("A.y", "B.u")])
+    ssp = export_ssp(sys_, tmp_path_factory.mktemp("ssp") / "two.ssp", stop_time=2.0, step_size=0.05)
+    return sys_, ssp
+
+
+def test_export_structure_and_import_round_trip(two_fmus, tmp_path):
+    sys_, ssp = two_fmus
+    with zipfile.ZipFile(ssp) as zf:
+        names = zf.namelist()
+    assert "SystemStructure.ssd" in names and names.count("resources/FirstOrder_fmi2.fmu") == 1
+    back, exp, folder = import_ssp(ssp, extract_to=tmp_path / "x")
+    assert exp.start_time == 0.0 and exp.stop_time == 2.0 and exp.step_size == 0.05
+    assert list(back.blocks) == ["A", "B"] and back.connections == [("B.y", "A.u"), ("A.y", "B.u")]
+    assert back.blocks["B"].parameters == PARAMS_B
+    for method in ("jacobi", "gauss-seidel"):
+        r1 = sys_.run(t_end=2.0, h=0.05, method=method)
+        r2 = back.run(t_end=2.0, h=0.05, method=method)
+        np.testing.assert_array_equal(r1.data, r2.data)
+
+
+ECOS_SCRIPT = """
+import json, sys
+from ecospy import EcosSimulation
+with EcosSimulation(ssp_path=sys.argv[1], step_size=float(sys.argv[2])) as sim:
+    sim.init(parameter_set="initialValues")
+    out = {"A": [sim.get_real("A::y")], "B": [sim.get_real("B::y")]}
+    for _ in range(int(sys.argv[3])):
+        sim.step()
+        out["A"].append(sim.get_real("A::y"))
+        out["B"].append(sim.get_real("B::y"))
+print(json.dumps(out))
+"""
+
+
+def test_exported_ssp_runs_in_ecos_like_our_jacobi_master(two_fmus):
+    sys_, ssp = two_fmus
+    # a subprocess: a crash of the other engine is a failed test, not a dead session (ecospy needs the
+    # system library libtbb.so.12, Debian package libtbb12)
+    proc = subprocess.run([sys.executable, "-c", ECOS_SCRIPT, str(ssp), "0.05", "40"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, f"Ecos failed: {proc.stderr.strip()[-2000:]}"
+    ecos = json.loads(proc.stdout.strip().splitlines()[-1])
+    ours = sys_.run(t_end=2.0, h=0.05, method="jacobi")
+    np.testing.assert_allclose(ecos["A"], ours["A.y"], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(ecos["B"], ours["B.y"], rtol=1e-12, atol=1e-14)
+
+
+def test_export_refuses_python_blocks_and_import_refuses_bad_files(tmp_path):
+    py = PythonBlock("ctrl", outfcn=lambda t, x, u, p: u, inputs=["u"], outputs=["y"])
+    with pytest.raises(ValueError, match=r"no SSP form: \['ctrl \(PythonBlock\)'\]"):
+        export_ssp(System([py]), tmp_path / "x.ssp")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        import_ssp(tmp_path / "missing.ssp")
+    (tmp_path / "bad.ssp").write_text("not a zip")
+    with pytest.raises(ValueError, match="not a zip file"):
+        import_ssp(tmp_path / "bad.ssp")
+    with zipfile.ZipFile(tmp_path / "empty.ssp", "w") as zf:
+        zf.writestr("readme.txt", "x")
+    with pytest.raises(ValueError, match="has no SystemStructure.ssd"):
+        import_ssp(tmp_path / "empty.ssp")
+
+
+def test_import_validates_wiring_with_names(two_fmus, tmp_path):
+    _, ssp = two_fmus
+    with zipfile.ZipFile(ssp) as zf:
+        xml = zf.read("SystemStructure.ssd").decode()
+        fmu = zf.read("resources/FirstOrder_fmi2.fmu")
+    xml = xml.replace('endConnector="u" /></ssd:Connections>', 'endConnector="w" /></ssd:Connections>')
+    with zipfile.ZipFile(tmp_path / "broken.ssp", "w") as zf:
+        zf.writestr("SystemStructure.ssd", xml)
+        zf.writestr("resources/FirstOrder_fmi2.fmu", fmu)
+    with pytest.raises(WiringError, match="block 'B' has no input 'w'"):
+        import_ssp(tmp_path / "broken.ssp", extract_to=tmp_path / "y")
