@@ -5,13 +5,17 @@ from __future__ import annotations
 import argparse
 import sys
 
+from cosim.commands import fmu as _fmu
+from cosim.commands import identify as _identify
 from cosim.commands import model as _model
+from cosim.commands import pam as _pam
+from cosim.commands import run as _run
 
 __all__ = ["main", "build_parser"]
 
 # Each command module exposes ``add_parser(subparsers)`` and sets ``func`` on
 # its parsers; adding a command group is one line here.
-_COMMAND_MODULES = [_model]
+_COMMAND_MODULES = [_model, _fmu, _identify, _run, _pam]
 
 
 def build_parser() -> argparse.ArgumentParser:
