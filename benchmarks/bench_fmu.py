@@ -31,15 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
 
-from fmpy import extract, read_model_description  # noqa: E402
-from fmpy.fmi2 import FMU2Slave  # noqa: E402
-
-from fmus.build import fmi_headers_dir  # noqa: E402
-from fmus.pgk6 import POSE_SIGNALS, build_pgk6_fmus, plant_model  # noqa: E402
-from symbolic.compiled import c_compiler, compile_shared, generate_c  # noqa: E402
+from fmus.build import fmi_headers_dir
+from fmus.pgk6 import POSE_SIGNALS, build_pgk6_fmus, plant_model
+from symbolic.compiled import c_compiler, compile_shared, generate_c
 
 POSE = [f"pose_{n}" for n in POSE_SIGNALS]
 VEL = [f"vel_{n}" for n in POSE_SIGNALS]

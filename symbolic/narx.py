@@ -25,6 +25,18 @@ with ``L_u`` the largest input lag used (``max_c d_c + n_u,c - 1``) and ``L_y`` 
 output lag. ``state_next`` is the same layout one sample later (``u(k)`` and ``y(k-1)``
 shifted in, the oldest dropped). A zero state means all past samples are 0; to start from
 measured history, fill the state with it (see :func:`narx_state_names`).
+
+A third builder serves on-line learning rather than a trained model:
+
+``narx_online_update_function(n_x, n_h, n_y, activation)`` ->
+``narx_online_update(weights[n_w], x[n_x], target[n_y], gamma) -> (y_hat[n_y], weights_next[n_w])``
+    one sample of the 6-PGK paper's estimation-and-identification algorithm on *scaled*
+    data: the estimate ``y_hat(k)`` with the current weights (eq. (5)), then one
+    back-propagation step ``weights_next = weights - gamma dE/dweights`` on
+    ``E(k) = 1/2 ||target - y_hat(k)||^2``, the gradient taken by CasADi's algorithmic
+    differentiation. ``weights`` is the flat vector of :func:`cosim.fann.flatten`,
+    ``[W1.ravel(), b1, W2.ravel(), b2]`` with ``W1`` of shape ``(n_h, n_x)`` and ``W2`` of
+    shape ``(n_y, n_h)`` raveled row by row.
 """
 
 from __future__ import annotations
@@ -32,7 +44,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-__all__ = ["narx_regressor_function", "narx_step_function", "narx_state_names", "narx_dimensions"]
+__all__ = ["narx_regressor_function", "narx_step_function", "narx_online_update_function", "narx_state_names",
+           "narx_dimensions"]
 
 _REQUIRED = ("activation", "input_lags", "input_delay", "output_lags", "input_offset", "input_scale",
              "output_offset", "output_scale", "W1", "b1", "W2", "b2")
@@ -136,3 +149,52 @@ def narx_step_function(model: dict) -> ca.Function:
     state_next = ca.vertcat(*nxt) if nxt else ca.SX(0, 1)
     return ca.Function("narx_step", [u_new, y_new, state], [y_hat, state_next],
                        ["u_new", "y_new", "state"], ["y_hat", "state_next"])
+
+
+def narx_online_update_function(n_x: int, n_h: int, n_y: int, activation: str = "tanh") -> ca.Function:
+    """One on-line estimation-and-identification sample as ``narx_online_update`` (layout: module docstring).
+
+    Parameters
+    ----------
+    n_x : int
+        Regressor length (eq. (7)), >= 1.
+    n_h : int
+        Hidden neurons, >= 1.
+    n_y : int
+        Outputs, >= 1.
+    activation : {"tanh", "rbf"}
+        Hidden-layer function of eq. (5): ``tanh(n)`` or ``exp(-n**2)``; the output layer is linear.
+
+    Returns
+    -------
+    casadi.Function
+        ``narx_online_update(weights[n_w], x[n_x], target[n_y], gamma) -> (y_hat[n_y], weights_next[n_w])``
+        with ``n_w = n_h (n_x + 1) + n_y (n_h + 1)``; all values in scaled (network) units,
+        ``gamma`` the learning rate of the paper.
+    """
+    for what, v in (("n_x", n_x), ("n_h", n_h), ("n_y", n_y)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{what} must be an int >= 1, got {v!r}")
+    if activation not in ("tanh", "rbf"):
+        raise ValueError(f"activation must be 'tanh' or 'rbf', got {activation!r}")
+    n_x, n_h, n_y = int(n_x), int(n_h), int(n_y)
+    n_w = n_h * (n_x + 1) + n_y * (n_h + 1)
+    w = ca.SX.sym("weights", n_w)
+    x = ca.SX.sym("x", n_x)
+    target = ca.SX.sym("target", n_y)
+    gamma = ca.SX.sym("gamma")
+    i1 = n_h * n_x
+    i2 = i1 + n_h
+    i3 = i2 + n_y * n_h
+    # casadi reshapes column by column: the transpose turns the row-major ravel back into the matrix
+    W1 = ca.reshape(w[:i1], n_x, n_h).T
+    b1 = w[i1:i2]
+    W2 = ca.reshape(w[i2:i3], n_h, n_y).T
+    b2 = w[i3:]
+    a = ca.mtimes(W1, x) + b1
+    h = ca.tanh(a) if activation == "tanh" else ca.exp(-a * a)
+    y_hat = ca.mtimes(W2, h) + b2
+    E = 0.5 * ca.sumsqr(target - y_hat)
+    w_next = w - gamma * ca.gradient(E, w)
+    return ca.Function("narx_online_update", [w, x, target, gamma], [y_hat, w_next],
+                       ["weights", "x", "target", "gamma"], ["y_hat", "weights_next"], {"cse": True})

@@ -408,7 +408,10 @@ def _build_functions() -> dict[str, ca.Function]:
     # Valves: first-order lag of each muscle towards its voltage-dependent set-point.
     du = u - s.valve_neutral_voltage
     gain, p_n, p_s = s.valve_pressure_gain, s.valve_neutral_pressure, s.valve_supply_pressure
-    clip = lambda v: ca.fmin(ca.fmax(v, 0), p_s)  # noqa: E731
+
+    def clip(v):
+        return ca.fmin(ca.fmax(v, 0), p_s)
+
     p_set = ca.vertcat(clip(p_n + gain * du[0]), clip(p_n - gain * du[0]),
                        clip(p_n + gain * du[1]), clip(p_n - gain * du[1]))
     pr_dot = (p_set - pr) / s.valve_time_constant

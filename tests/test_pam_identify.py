@@ -180,7 +180,10 @@ def test_feedforward_from_the_inverse_model_tracks_better_than_none(scenario):
     assert u_ff.shape == ref.u_ideal.shape and np.all((u_ff >= 0) & (u_ff <= 10))
     with_ff = scenario.arm.simulate(u_ff, ref.dt, substeps=20).y[:, :2]
     without = scenario.arm.simulate(np.full_like(u_ff, 5.0), ref.dt, substeps=20).y[:, :2]
-    rms = lambda y: np.sqrt(np.mean((y - ref.y_ref[:, :2]) ** 2, axis=0))  # noqa: E731
+
+    def rms(y):
+        return np.sqrt(np.mean((y - ref.y_ref[:, :2]) ** 2, axis=0))
+
     assert np.all(rms(with_ff) < 0.6 * rms(without))
     assert np.all(np.sqrt(np.mean((u_ff - ref.u_ideal) ** 2, axis=0)) < 0.5 * ref.u_ideal.std(axis=0))
 
