@@ -260,7 +260,7 @@ class NARX:
                 X, _ = self.spec_.build(Us, Ys)
                 est = self._unscale(fann.forward(self.weights_, X, self.activation))
                 self.training_snr_ = _score(Y[self.spec_.max_lag :], est).snr_db
-        self._history = (U[len(U) - self.spec_.max_lag :], Y[len(Y) - self.spec_.max_lag :])
+        self._history = (_tail(U, self.spec_.max_lag), _tail(Y, self.spec_.max_lag))
         return self
 
     def partial_fit(self, U, Y, *, input_names=None, output_names=None, input_units=None,
@@ -289,8 +289,9 @@ class NARX:
         if not self.diverged_:
             Us, Ys = self._scaled(Uf, Yf)
             self._online_pass(Us, Ys, Yf)
+        # copies: the caller may reuse (and overwrite) the arrays it passed in
         k0 = self.spec_.max_lag
-        self._history = (Uf[len(Uf) - k0 :], Yf[len(Yf) - k0 :])
+        self._history = (_tail(Uf, k0), _tail(Yf, k0))
         return self
 
     def _online_pass(self, Us, Ys, Y) -> None:
@@ -299,17 +300,84 @@ class NARX:
             return
         w = {k: v[None] for k, v in self.weights_.items()}
         res = fann.online_run(w, X, T, self.learning_rate, self.activation, limit=self.divergence_limit, store=True)
-        if res.diverged[0]:
+        weights = None if res.diverged[0] else {k: v[0] for k, v in res.weights.items()}
+        self._record_pass(weights, res.estimates[0], Y[self.spec_.max_lag :], float(res.sq_error[0].sum()))
+
+    def _record_pass(self, weights, estimates, targets, sq_error) -> None:
+        """Store the outcome of one on-line pass; ``weights=None`` marks it diverged."""
+        if weights is None:
             self.diverged_ = True
             self.training_snr_ = np.full(self.spec_.n_outputs, np.nan)
-            self.online_estimates_ = np.full_like(T, np.nan)
+            self.online_estimates_ = np.full(np.shape(estimates), np.nan)
             self.loss_curve_.append(float("nan"))
             return
-        self.weights_ = {k: v[0] for k, v in res.weights.items()}
-        est = self._unscale(res.estimates[0])
+        self.weights_ = weights
+        est = self._unscale(estimates)
         self.online_estimates_ = est
-        self.training_snr_ = _score(Y[self.spec_.max_lag :], est).snr_db
-        self.loss_curve_.append(float(res.sq_error[0].sum() / (2 * len(X))))
+        self.training_snr_ = _score(targets, est).snr_db
+        self.loss_curve_.append(sq_error / (2 * len(estimates)))
+
+    # ------------------------------------------------------------------ streaming hooks
+    def start_online(self, n_inputs: int, n_outputs: int) -> dict:
+        """Hook for a streaming learner (:class:`cosim.online_learner.OnlineLearner`): the on-line state.
+
+        An unfitted estimator is set up as the first :meth:`partial_fit` call would, but
+        without data, so it needs ``scaling="none"`` (a streaming learner scales the channels
+        itself). A fitted one must have ``n_inputs`` inputs and ``n_outputs`` outputs.
+
+        Returns
+        -------
+        dict
+            ``weights`` (dict of copies of ``weights_``, scaled units), ``history`` (copies of
+            the last ``k0`` input and output samples of the previous pass, or ``None``) and
+            ``diverged`` (bool).
+        """
+        if self.method != "online":
+            raise ValueError(f"on-line streaming needs method='online', got {self.method!r}")
+        if not hasattr(self, "weights_"):
+            if self.scaling != "none":
+                raise ValueError(f"on-line streaming without data needs scaling='none', got {self.scaling!r}")
+            self._validate()
+            k0 = RegressorSpec.create(n_inputs, n_outputs, self.input_lags, self.output_lags,
+                                      self.input_delay).max_lag
+            self._setup(np.zeros((k0 + 1, n_inputs)), np.zeros((k0 + 1, n_outputs)), None, None, None, None)
+        else:
+            self._validate()
+            if (self.spec_.n_inputs, self.spec_.n_outputs) != (n_inputs, n_outputs):
+                raise ValueError(f"the estimator has {self.spec_.n_inputs} inputs and {self.spec_.n_outputs} outputs, "
+                                 f"the stream {n_inputs} and {n_outputs}")
+        history = getattr(self, "_history", None)
+        return {"weights": {k: np.array(v, dtype=float) for k, v in self.weights_.items()},
+                "history": None if history is None else (history[0].copy(), history[1].copy()),
+                "diverged": bool(self.diverged_)}
+
+    def record_online(self, weights, estimates, targets, history) -> "NARX":
+        """Hook for a streaming learner: store a streamed segment as :meth:`partial_fit` over it would.
+
+        Parameters
+        ----------
+        weights : dict or None
+            The weights after the segment (scaled units); ``None`` if training diverged in it.
+        estimates : ndarray, shape (n, n_outputs)
+            The estimates made before each update, scaled units.
+        targets : ndarray, shape (n, n_outputs)
+            The measured outputs they estimate, raw units.
+        history : (ndarray, ndarray)
+            The last ``k0`` input and output samples (raw units), to continue from.
+        """
+        self._check_fitted()
+        estimates = np.asarray(estimates, dtype=float)
+        targets = np.asarray(targets, dtype=float)
+        if estimates.shape != targets.shape or estimates.ndim != 2 or estimates.shape[1] != self.spec_.n_outputs:
+            raise ValueError(f"estimates {estimates.shape} and targets {targets.shape} must both be "
+                             f"(n, {self.spec_.n_outputs})")
+        if not self.diverged_ and len(estimates):
+            if weights is not None:
+                weights = {k: np.array(weights[k], dtype=float) for k in ("W1", "b1", "W2", "b2")}
+            ts = (targets - self.output_offset_) / self.output_scale_
+            self._record_pass(weights, estimates, targets, float(np.sum((ts - estimates) ** 2)))
+        self._history = (np.array(history[0], dtype=float), np.array(history[1], dtype=float))
+        return self
 
     def _shapes(self):
         return self.spec_.n_features, int(self.weights_["W1"].shape[0]), self.spec_.n_outputs
@@ -554,6 +622,11 @@ def _jsonable(v) -> bool:
         return True
     except TypeError:
         return False
+
+
+def _tail(A: np.ndarray, n: int) -> np.ndarray:
+    """A copy of the last ``n`` rows of ``A`` (all of them if it has fewer)."""
+    return A[max(len(A) - n, 0) :].copy()
 
 
 def _names(names, n: int, prefix, what: str) -> tuple[str, ...]:

@@ -56,25 +56,22 @@ def c_compiler() -> str:
 def _batch_driver(function: ca.Function) -> str:
     """C source of ``<name>_batch(n, args, strides, res)`` looping ``function`` over ``n`` samples."""
     name = function.name()
-    n_in, n_out = function.n_in(), function.n_out()
-    in_sizes = [function.nnz_in(i) for i in range(n_in)]
-    out_sizes = [function.nnz_out(i) for i in range(n_out)]
+    out_sizes = [function.nnz_out(i) for i in range(function.n_out())]
     lines = [
         f"/* batch driver for {name}: inputs row-major (n x nnz_in), stride 0 = shared by all samples */",
         f"int {name}_batch(long n, const casadi_real** args, const long* strides, casadi_real** res) {{",
-        f"  casadi_int sz_arg, sz_res, sz_iw, sz_w;",
+        "  casadi_int sz_arg, sz_res, sz_iw, sz_w;",
         f"  {name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);",
-        f"  const casadi_real* arg[{max(n_in, 1)} + 64];",
-        f"  casadi_real* out[{max(n_out, 1)} + 64];",
-        f"  casadi_int iw[sz_iw > 0 ? sz_iw : 1];",
-        f"  casadi_real w[sz_w > 0 ? sz_w : 1];",
-        f"  if (sz_arg > {n_in} + 64 || sz_res > {n_out} + 64) return -1;",
-        f"  for (long k = 0; k < n; ++k) {{",
+        "  const casadi_real* arg[sz_arg > 0 ? sz_arg : 1];",
+        "  casadi_real* out[sz_res > 0 ? sz_res : 1];",
+        "  casadi_int iw[sz_iw > 0 ? sz_iw : 1];",
+        "  casadi_real w[sz_w > 0 ? sz_w : 1];",
+        "  for (long k = 0; k < n; ++k) {",
     ]
-    for i in range(n_in):
+    for i in range(function.n_in()):
         lines.append(f"    arg[{i}] = args[{i}] + k * strides[{i}];")
-    for j in range(n_out):
-        lines.append(f"    out[{j}] = res[{j}] + k * {out_sizes[j]};")
+    for j, size in enumerate(out_sizes):
+        lines.append(f"    out[{j}] = res[{j}] + k * {size};")
     lines += [
         f"    if ({name}(arg, out, iw, w, 0)) return (int)(k + 1);",
         "  }",
@@ -82,7 +79,6 @@ def _batch_driver(function: ca.Function) -> str:
         "}",
         "",
     ]
-    del in_sizes
     return "\n".join(lines)
 
 
