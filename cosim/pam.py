@@ -447,15 +447,20 @@ def weights_table(model: NARX) -> str:
 
 
 def write_report(result: PAMIdentification, out_dir, experiment: PAMExperiment | None = None) -> list[Path]:
-    """Write ``model.json``, ``model.onnx``, ``report.md``, ``report.json`` and ``pam_identification.png``.
+    """Write ``model.json``, ``model.onnx``, the FMUs ``NARX_pam2_fmi2.fmu`` / ``NARX_pam2_fmi3.fmu`` (the
+    network as generated C, its delay line as FMU state), ``report.md``, ``report.json`` and
+    ``pam_identification.png``.
 
     Returns the paths written.
     """
     from cosim.onnx_export import export_onnx
+    from fmus.narx import build_narx_fmus
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [result.model.save(out / "model.json"), export_onnx(result.model, out / "model.onnx")]
+    period = float(experiment.t[1] - experiment.t[0]) if experiment is not None else SAMPLING_PERIOD
+    paths += list(build_narx_fmus(result.model.to_dict(), "pam2", period, out_dir=out).values())
     summary = result.summary()
     if experiment is not None:
         summary["experiment"] = experiment.meta

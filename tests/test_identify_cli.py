@@ -137,3 +137,33 @@ def test_study_command_quick(paper_trajs, tmp_path, capsys):
     assert any((out / "tasks").glob("*.npz"))
     with pytest.raises(FileNotFoundError):
         run(["study", "--quick", "--data", tmp_path / "missing.npz", "--scheduler", "sync", "--out", out])
+
+
+def test_identify_fmu_export_predicts_like_the_model(csv_file, tmp_path):
+    """--fmu: NARX_<stem> FMUs that validate and, fed one step at a time, give the model's one-step predictions."""
+    from fmpy.validation import validate_fmu
+
+    from _fmu_helpers import narx_one_step
+
+    path, cols, _ = csv_file
+    out = tmp_path / "out"
+    assert run(["identify", path, "--inputs", "u1,u2", "--outputs", "y1,y2", "--hidden", "3", "--method", "lm",
+                "--max-iter", "10", "--train-range", ":300", "--fmu", "--out", out]) == 0
+    model = NARX.load(out / "model.json")
+    U = np.column_stack([cols["u1"], cols["u2"]])[:60]
+    Y = np.column_stack([cols["y1"], cols["y2"]])[:60]
+    expected = model.predict(U, Y)
+    for version in (2, 3):
+        fmu = out / f"NARX_data_fmi{version}.fmu"
+        assert validate_fmu(str(fmu)) == []
+        got = narx_one_step(fmu, U, Y, ["u1", "u2"], ["y1", "y2"], 0.01)
+        np.testing.assert_allclose(got[model.spec_.max_lag:], expected, rtol=1e-12, atol=1e-12)
+
+
+def test_identify_fmu_needs_a_sample_period(tmp_path):
+    U, Y = teacher_data(200)
+    data = write_csv(tmp_path / "nots.csv", {"u1": U[:, 0], "u2": U[:, 1], "y1": Y[:, 0], "y2": Y[:, 1]})
+    with pytest.raises(ValueError, match="--fmu needs --sample-period"):
+        run(["identify", data, "--inputs", "u1,u2", "--outputs", "y1,y2", "--hidden", "3", "--max-iter", "3",
+             "--fmu", "--out", tmp_path / "o"])
+    assert not (tmp_path / "o").exists()

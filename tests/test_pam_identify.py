@@ -110,6 +110,21 @@ def test_onnx_model_equals_the_network(written, experiment, result):
     assert onnx_model.meta["output_names"] == ["u_1", "u_2"]
 
 
+@pytest.mark.parametrize("version", [2, 3])
+def test_narx_fmu_equals_the_network(written, experiment, result, version):
+    """The identified model as generated C in NARX_pam2 (delay line = FMU state) predicts like the network."""
+    from fmpy.validation import validate_fmu
+
+    from _fmu_helpers import narx_one_step
+
+    fmu = written / f"NARX_pam2_fmi{version}.fmu"
+    assert validate_fmu(str(fmu)) == []
+    _, z, u = pam.inverse_data(experiment)
+    got = narx_one_step(fmu, z[:80], u[:80], ["y_1", "y_2", "y_F"], ["u_1", "u_2"], pam.SAMPLING_PERIOD)
+    np.testing.assert_allclose(got[result.model.spec_.max_lag:], result.model.predict(z[:80], u[:80]),
+                               rtol=1e-11, atol=1e-11)
+
+
 def test_report_sets_the_figures_beside_the_papers(written, result):
     text = (written / "report.md").read_text()
     assert "0.002659" in text and "< 0.01" in text

@@ -45,6 +45,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--train-range", default=None, help="training samples a:b or seconds as:bs (default: all)")
     p.add_argument("--validate-range", default=None, help="validation samples c:d or seconds cs:ds")
     p.add_argument("--time-column", default="t", help="time column for ranges in seconds")
+    p.add_argument("--fmu", action="store_true",
+                   help="also build the network as FMUs NARX_<data stem> (FMI 2.0 and 3.0; the delay line is FMU "
+                        "state), generated C with no runtime")
+    p.add_argument("--sample-period", type=float, default=None,
+                   help="FMU sample period in s (default: the time column's step)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.set_defaults(func=run_identify)
 
@@ -68,6 +73,27 @@ def add_parser(subparsers) -> None:
                    help="min-max scaling from all trajectories (operating envelope) or the training one alone")
     s.add_argument("--no-progress", action="store_true", help="no progress bars")
     s.set_defaults(func=run_study_command)
+
+
+def _sample_period(args, t) -> float:
+    """The FMU sample period: ``--sample-period``, else the (uniform) step of the time column."""
+    if args.sample_period is not None:
+        if not (args.sample_period > 0 and np.isfinite(args.sample_period)):
+            raise ValueError(f"--sample-period must be a positive number of seconds, got {args.sample_period!r}")
+        return float(args.sample_period)
+    if t is None or len(t) < 2:
+        raise ValueError(f"--fmu needs --sample-period, or a time column {args.time_column!r} in the data")
+    steps = np.diff(t)
+    h = float(np.median(steps))
+    if not h > 0 or np.max(np.abs(steps - h)) > 1e-6 * h:
+        raise ValueError(f"time column {args.time_column!r} is not uniformly sampled (steps {steps.min():g} .. "
+                         f"{steps.max():g} s); give --sample-period")
+    return h
+
+
+def _fmu_name(stem: str) -> str:
+    name = "".join(ch if ch.isalnum() else "_" for ch in stem)
+    return name if name and not name[0].isdigit() else f"m_{name}"
 
 
 def _ints(text: str, name: str) -> list[int] | int:
@@ -180,6 +206,7 @@ def run_identify(args) -> int:
                            "another --method; nothing was written")
     ranges = [("training", tr)] + ([("validation", va)] if va is not None else [])
     scores = {name: model.score(U[sl], Y[sl]) for name, sl in ranges}
+    sample_period = _sample_period(args, t) if args.fmu else None
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -216,6 +243,13 @@ def run_identify(args) -> int:
                   "- `model.onnx` (float32) and `model_float64.onnx`: checked by `onnx.checker` and run by "
                   "onnxruntime on the " + ranges[-1][0] + " regressors; max relative deviation from the numpy "
                   f"network: float32 {parity['model.onnx']:.2e}, float64 {parity['model_float64.onnx']:.2e}.", ""]
+        if args.fmu:
+            from fmus.narx import build_narx_fmus
+
+            fmus_built = build_narx_fmus(model.to_dict(), _fmu_name(args.data.stem), sample_period, out_dir=tmp)
+            lines += [f"- {', '.join(f'`{p.name}`' for p in fmus_built.values())}: the network as generated C in "
+                      f"FMI 2.0 / 3.0 co-simulation FMUs, sample period {sample_period:g} s, delay line as FMU "
+                      "state (`fmus.narx`).", ""]
         (tmp / "report.md").write_text("\n".join(lines), encoding="utf-8")
         out.mkdir(parents=True, exist_ok=True)
         for f in tmp.iterdir():
@@ -223,7 +257,8 @@ def run_identify(args) -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     last = scores[ranges[-1][0]]
-    print(f"wrote {out}/model.json, model.npz, model.onnx, model_float64.onnx, report.md; {ranges[-1][0]} SNR_med "
+    fmu_note = f", NARX_{_fmu_name(args.data.stem)}_fmi2/3.fmu" if args.fmu else ""
+    print(f"wrote {out}/model.json, model.npz, model.onnx, model_float64.onnx{fmu_note}, report.md; {ranges[-1][0]} SNR_med "
           f"one-step {last['one_step'].snr_med_db:.2f} dB, free-run {last['free_run'].snr_med_db:.2f} dB")
     return 0
 
