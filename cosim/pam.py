@@ -97,6 +97,7 @@ __all__ = [
     "evaluate",
     "weights_table",
     "write_report",
+    "pid_voltage",
     "PAMReference",
     "pam_reference",
     "feedforward",
@@ -698,6 +699,22 @@ class PIDGains:
     kd: tuple[float, float] = (0.0, 0.0)
 
 
+def pid_voltage(u_ff, e, e_prev, integral, gains: PIDGains | None, h: float, limits, first: bool = False):
+    """One sample of the joint PID of :class:`PIDGains` on top of the feedforward ``u_ff`` [V].
+
+    ``e = y_ref - y`` [rad] now, ``e_prev`` one sample earlier, ``integral`` the sum of past
+    ``e h``. The voltage is clipped to ``limits`` and the integrator holds while a joint is
+    saturated (anti-windup). Returns ``(u, integral_next)``; ``gains=None`` is no feedback.
+    """
+    if gains is None:
+        return np.clip(u_ff, *limits), integral
+    kp, ki, kd = (np.asarray(g, dtype=float) for g in (gains.kp, gains.ki, gains.kd))
+    d = np.zeros_like(e) if first else (e - e_prev) / h
+    raw = u_ff + kp * e + ki * (integral + e * h) + kd * d
+    u = np.clip(raw, *limits)
+    return u, np.where(raw == u, integral + e * h, integral)
+
+
 @dataclass(frozen=True)
 class TrackingResult:
     """A tracking run: ``y[k]`` [rad] measured at ``t[k]``, ``u[k]`` [V] applied after it, and the
@@ -724,8 +741,6 @@ def track(arm: PAMArm, reference: PAMReference, *, u_ff=None, gains: PIDGains | 
     step = arm.step_function(substeps)
     out = arm.functions["outputs"]
     p = arm.parameter_vector
-    kp, ki, kd = ((np.zeros(2),) * 3 if gains is None else
-                  (np.asarray(gains.kp, float), np.asarray(gains.ki, float), np.asarray(gains.kd, float)))
     x = arm.rest_state()
     integral = np.zeros(2)
     e_prev = np.zeros(2)
@@ -733,10 +748,7 @@ def track(arm: PAMArm, reference: PAMReference, *, u_ff=None, gains: PIDGains | 
     for k in range(n):
         y = np.asarray(out(x, ff[k], p)).ravel()[:2]
         e = reference.y_ref[k, :2] - y
-        d = (e - e_prev) / h if k else np.zeros(2)
-        raw = ff[k] + kp * e + ki * (integral + e * h) + kd * d
-        u = np.clip(raw, lo, hi)
-        integral = np.where(raw == u, integral + e * h, integral)
+        u, integral = pid_voltage(ff[k], e, e_prev, integral, gains, h, (lo, hi), first=(k == 0))
         e_prev = e
         ys[k], us[k] = y, u
         x = np.asarray(step(x, u, p, h)).ravel()

@@ -81,11 +81,20 @@ def test_run_command_parses_and_runs(tmp_path, capsys):
         parser.parse_args(["run", "no-such-scenario"])
 
 
-def test_pam_feedforward_tracks_well_inside_the_motion(tmp_path):
+def test_pam_feedforward_against_pid_alone(tmp_path):
     s = run_scenario("pam-feedforward", tmp_path, duration=20.0, progress=False)
-    rms, span = np.array(s["tracking_rms_rad"]), np.array(s["reference_span_rad"])
-    assert np.all(rms < 0.3 * span), (rms, span)
+    rms = {k: np.array(v) for k, v in s["tracking_rms_rad"].items()}
+    span = np.array(s["reference_span_rad"])
+    assert np.all(rms["feedforward"] < 0.3 * span), (rms, span)
+    assert np.all(rms["feedforward+pid"] < rms["pid"]), rms          # the inverse model helps the PID
+    assert np.all(rms["feedforward+pid"] < rms["feedforward"]), rms  # and feedback helps the inverse model
     assert (tmp_path / "pam_feedforward.png").is_file()
+    # the co-simulation (FMU + PID block through the master) agrees with the plain Python loop of cosim.pam.track
+    from cosim.pam import PIDGains, scenario_d, track
+
+    sc = scenario_d(duration=20.0)
+    plain = track(sc.arm, sc.reference, u_ff=None, gains=PIDGains()).rms
+    np.testing.assert_allclose(rms["pid"], plain, rtol=0.05)
 
 
 def test_narx_identified_on_the_heavier_plant_beats_the_exact_model_with_the_wrong_payload(control_summary):
