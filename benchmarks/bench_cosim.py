@@ -6,6 +6,9 @@ same run (the FMU-only part -- plant and inverse-dynamics FMUs -- in our master)
 per-block breakdown of the scenario c systems (profiled run), and the same FMU-only part
 exported to SSP and run by independent engines (Ecos through ecospy, libcosim through
 libcosimpy, each in a subprocess; an engine that is not installed is reported as such).
+The 1 ms NARX configuration runs twice: with the identifier's default engine (the compiled
+per-sample update of ``cosim.online_learner``) and with the previous one (``partial_fit`` in
+chunks), so the two engines are compared in the same run.
 
 Run::
 
@@ -26,12 +29,26 @@ from pathlib import Path
 import numpy as np
 
 
+def _identifier(traj, rate, engine):
+    """Scenario c's on-line identifier with the given learning engine (see ``cosim.identifier_blocks.ENGINES``)."""
+    from cosim.identifier_blocks import IdentifierBlock
+    from cosim.scenarios import IdentificationOptions, _make_identifier, _ranges
+
+    blk = _make_identifier(IdentificationOptions(), traj, rate=rate)
+    if engine == blk.engine:
+        return blk
+    urange, yrange = _ranges(traj)
+    return IdentifierBlock(blk.name, blk.estimator, input_range=urange, output_range=yrange,
+                           input_units=blk.inputs[0].unit, output_units=blk.inputs[1].unit, chunk=blk.chunk,
+                           rate=blk.rate, engine=engine)
+
+
 def _systems(t_end, h, onnx_paths, robot, plant_path, id_path):
     from cosim.blocks import FMUBlock
     from cosim.control import design_pd
     from cosim.identifier_blocks import NarxOnnxBlock
     from cosim.master import System
-    from cosim.scenarios import IdentificationOptions, _closed_loop, _make_identifier, _plant, _reference, pgk6_ports
+    from cosim.scenarios import _closed_loop, _plant, _reference, pgk6_ports
     from symbolic.trajectories import paper_trajectories
 
     traj = paper_trajectories(robot)[4]
@@ -55,10 +72,10 @@ def _systems(t_end, h, onnx_paths, robot, plant_path, id_path):
         return _closed_loop(_plant(plant_path, traj, robot.params.payload_mass), gains, ref,
                             ff=(inv, [("ref.pose", "pose"), ("ref.vel", "vel"), ("ref.acc", "acc")], "Qm"))
 
-    def narx(rate):
+    def narx(rate, engine="compiled"):
         def make():
             blk = NarxOnnxBlock(onnx_paths[rate], "narx", feedback="measured", u0=traj.pose[0], y0=traj.Qm[0], rate=rate)
-            ident = _make_identifier(IdentificationOptions(), traj, rate=rate)
+            ident = _identifier(traj, rate, engine)
             return _closed_loop(_plant(plant_path, traj, robot.params.payload_mass), gains, ref,
                                 ff=(blk, [("ref.pose", "u"), ("ctrl.Qm", "y_meas")], "y_hat"), ident=ident)
         return make
@@ -67,9 +84,13 @@ def _systems(t_end, h, onnx_paths, robot, plant_path, id_path):
         "FMU-only part (plant + inverse-dynamics FMU)": fmu_only,
         "c: PD alone": pd,
         "c: PD + computed-torque FMU": ct,
-        "c: PD + NARX-ONNX + identifier, both every 1 ms": narx(1),
+        TARGET: narx(1),
         "c: PD + NARX-ONNX + identifier, both every 10 ms (scenario default)": narx(10),
+        "c: as the 1 ms row, identifier by partial_fit in chunks (previous engine)": narx(1, "partial_fit"),
     }
+
+
+TARGET = "c: PD + NARX-ONNX + identifier, both every 1 ms"
 
 
 def _raw_fmpy(plant_path, n, h, hold):
@@ -117,12 +138,14 @@ print("RESULT", (time.perf_counter() - t0) / n)
 
 
 def _engine(script, ssp, h, n, repeats):
+    from cosim.ssp import engine_environment
+
     """Median wall time per step of an independent engine run in a subprocess, or the reason it did not run."""
     times = []
     for _ in range(repeats):
         try:
             proc = subprocess.run([sys.executable, "-c", script, str(ssp), repr(h), str(n)], capture_output=True,
-                                  text=True, timeout=600, check=True)
+                                  text=True, timeout=600, check=True, env=engine_environment())
             line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT")][-1]
             times.append(float(line.split()[1]))
         except (subprocess.CalledProcessError, OSError, ValueError, IndexError) as exc:
@@ -200,7 +223,7 @@ def main(argv=None) -> int:
     print("\nper-block wall time (us per macro step, profiled run):")
     for label, parts in breakdown.items():
         print(f"  {label}: " + ", ".join(f"{k} {v:.1f}" for k, v in parts.items()))
-    target = rows[3][1]
+    target = dict(rows)[TARGET]
     print(f"\ntarget <= 50 us/step with the ONNX call and the identifier update every step: "
           f"{1e6 * target:.1f} us ({'met' if target <= 50e-6 else 'NOT met'})")
     print(json.dumps({"us_per_step": {label: 1e6 * dt for label, dt in rows}}, indent=None))

@@ -2,11 +2,12 @@
 
 * :class:`IdentifierBlock` runs the paper's estimation-and-identification algorithm in the
   loop: at every sample it *estimates* ``y_hat(k)`` with the current weights, then
-  *identifies* (one back-propagation step on the measured ``y(k)``), through
-  :meth:`cosim.narx.NARX.partial_fit`. Samples are buffered and handed to ``partial_fit``
-  in chunks of ``chunk`` samples; the NARX contract makes chunked feeding equal to
-  feeding sample by sample, so the chunk only trades latency of the estimate output for
-  Python overhead.
+  *identifies* (one back-propagation step on the measured ``y(k)``). The default engine,
+  ``"compiled"``, does both per sample in generated C (:class:`cosim.online_learner.OnlineLearner`)
+  and hands the learned state to the estimator every ``chunk`` samples; the ``"partial_fit"``
+  engine buffers ``chunk`` samples and calls :meth:`cosim.narx.NARX.partial_fit` on them. The
+  NARX contract makes chunked feeding equal to feeding sample by sample, so both engines
+  learn the same weights and make the same estimates.
 * :class:`NarxOnnxBlock` evaluates an exported NARX network (``cosim.onnx_export``) with
   onnxruntime at every communication point, keeping the regressor delay line itself
   (the call convention of :class:`cosim.onnx_export.NarxStream`: at sample ``k`` it uses
@@ -18,8 +19,12 @@ from __future__ import annotations
 import numpy as np
 
 from cosim.blocks import Block, Port, Status
+from cosim.regressors import RegressorSpec
 
-__all__ = ["IdentifierBlock", "NarxOnnxBlock"]
+__all__ = ["IdentifierBlock", "NarxOnnxBlock", "ENGINES"]
+
+#: The identifier block's learning engines.
+ENGINES = ("compiled", "partial_fit")
 
 
 class IdentifierBlock(Block):
@@ -38,15 +43,23 @@ class IdentifierBlock(Block):
     input_units, output_units : str or tuple of str
         Port units.
     chunk : int
-        Samples per ``partial_fit`` call (>= 1).
+        Samples per ``partial_fit`` call of the ``"partial_fit"`` engine (>= 1); with
+        ``"compiled"``, the initial size of the buffer of estimates.
     rate : int
         Multiple of the base step at which samples are taken.
+    engine : {"compiled", "partial_fit"}
+        Per-sample generated C (fast), or buffered calls of ``partial_fit`` (the reference).
+        The compiled engine hands the learned state to the estimator (``weights_``,
+        ``online_estimates_``, ``training_snr_``, ``loss_curve_``, ``diverged_``) at the end of
+        each run, in :meth:`fitted_model` and in :meth:`sync`, as one ``partial_fit`` over the
+        samples since the previous hand-over would: one ``loss_curve_`` entry per run (pass).
 
     Ports
     -----
     inputs ``u`` (measured exogenous channels), ``y`` (measured outputs); output ``y_hat``:
-    the latest on-line estimate (made before the update), held between chunks; NaN until the
-    first estimate.
+    the latest on-line estimate (made before the update); NaN until the first estimate and
+    once training diverged. ``"compiled"`` refreshes it at every sample, ``"partial_fit"``
+    at the end of each chunk.
 
     Attributes
     ----------
@@ -55,10 +68,12 @@ class IdentifierBlock(Block):
         (raw units).
     targets_ : numpy.ndarray
         The measured outputs the estimates were made for.
+    diverged_ : bool
+        Training diverged: learning stopped, the estimates are NaN from then on.
     """
 
     def __init__(self, name: str, estimator, *, input_range, output_range, input_units="", output_units="",
-                 chunk: int = 100, rate: int = 1):
+                 chunk: int = 100, rate: int = 1, engine: str = "compiled"):
         lo_u, hi_u = (np.asarray(v, dtype=float).ravel() for v in input_range)
         lo_y, hi_y = (np.asarray(v, dtype=float).ravel() for v in output_range)
         for what, lo, hi in (("input_range", lo_u, hi_u), ("output_range", lo_y, hi_y)):
@@ -70,17 +85,24 @@ class IdentifierBlock(Block):
                              f"method={getattr(estimator, 'method', None)!r}, scaling={getattr(estimator, 'scaling', None)!r}")
         if not isinstance(chunk, int) or chunk < 1:
             raise ValueError(f"block {name!r}: chunk must be an integer >= 1, got {chunk!r}")
+        if engine not in ENGINES:
+            raise ValueError(f"block {name!r}: engine must be one of {ENGINES}, got {engine!r}")
         n_u, n_y = lo_u.size, lo_y.size
         self.samples_inputs = True
         super().__init__(name, [Port("u", n_u, input_units), Port("y", n_y, output_units)],
                          [Port("y_hat", n_y, output_units)], feedthrough=False, rate=rate)
         self.estimator = estimator
+        self.engine = engine
         self._u_off, self._u_sc = (hi_u + lo_u) / 2, (hi_u - lo_u) / 2
         self._y_off, self._y_sc = (hi_y + lo_y) / 2, (hi_y - lo_y) / 2
         self.chunk = chunk
-        self._U = np.zeros((chunk, n_u))
-        self._Y = np.zeros((chunk, n_y))
+        # the first partial_fit call needs k0 + 1 samples, so a short chunk waits for them
+        self._k0 = RegressorSpec.create(n_u, n_y, estimator.input_lags, estimator.output_lags,
+                                        estimator.input_delay).max_lag
+        self._U = np.zeros((max(chunk, self._k0 + 1), n_u))
+        self._Y = np.zeros((max(chunk, self._k0 + 1), n_y))
         self._n = 0
+        self._learner = None  # the compiled engine's OnlineLearner, made at the first setup
         self._est: list[np.ndarray] = []
         self._tgt: list[np.ndarray] = []
 
@@ -89,19 +111,42 @@ class IdentifierBlock(Block):
         self._reset_inputs()
         self._n = 0
         self.y[:] = np.nan
+        if self.engine == "compiled" and self._learner is None:
+            from cosim.online_learner import OnlineLearner
+
+            self._learner = OnlineLearner(self.estimator, self._u_off.size, self._y_off.size,
+                                          offset=np.concatenate([self._u_off, self._y_off]),
+                                          scale=np.concatenate([self._u_sc, self._y_sc]), capacity=self.chunk)
+        self._learn = None if self._learner is None else self._learner.learn
 
     def step(self, t, h):
+        if self._learn is not None:
+            est = self._learn(self.u)
+            if est is not None:
+                self.y[:] = est
+            return Status.OK
         i = self._n
         self._U[i] = (self.u[: self._U.shape[1]] - self._u_off) / self._u_sc
         self._Y[i] = (self.u[self._U.shape[1]:] - self._y_off) / self._y_sc
         self._n = i + 1
-        if self._n == self.chunk:
+        if self._n >= self.chunk:
             self._flush()
         return Status.OK
 
+    def sync(self) -> None:
+        """Hand the compiled engine's learned state to the estimator now (no-op for ``"partial_fit"``)."""
+        if self._learner is not None:
+            self._commit()
+
+    def _commit(self):
+        est, tgt = self._learner.commit()
+        if len(est):
+            self._est.append(est)
+            self._tgt.append(tgt)
+
     def _flush(self):
         n = self._n
-        if n == 0:
+        if n == 0 or (n <= self._k0 and not hasattr(self.estimator, "weights_")):
             return
         # copies: the estimator keeps the last samples as history, and the buffers are reused
         self.estimator.partial_fit(self._U[:n].copy(), self._Y[:n].copy())
@@ -115,17 +160,36 @@ class IdentifierBlock(Block):
             self.y[:] = est[-1]
         self._n = 0
 
+    def _records(self):
+        est, tgt = list(self._est), list(self._tgt)
+        if self._learner is not None and self._learner.n_pending:
+            e, g = self._learner.pending()
+            est.append(e)
+            tgt.append(g)
+        return est, tgt
+
     @property
     def estimates_(self) -> np.ndarray:
-        return np.vstack(self._est) if self._est else np.zeros((0, self.n_y))
+        est, _ = self._records()
+        return np.vstack(est) if est else np.zeros((0, self.n_y))
 
     @property
     def targets_(self) -> np.ndarray:
-        return np.vstack(self._tgt) if self._tgt else np.zeros((0, self.n_y))
+        _, tgt = self._records()
+        return np.vstack(tgt) if tgt else np.zeros((0, self.n_y))
+
+    @property
+    def diverged_(self) -> bool:
+        """Training diverged (the estimator is marked at the next hand-over)."""
+        if self._learner is not None and self._learner.diverged:
+            return True
+        return bool(getattr(self.estimator, "diverged_", False))
 
     def close(self):
         # the samples of an incomplete chunk are learned too
-        if self._n and hasattr(self, "estimator"):
+        if self._learner is not None:
+            self._commit()
+        elif self._n and hasattr(self, "estimator"):
             self._flush()
 
     def fitted_model(self):
@@ -138,6 +202,7 @@ class IdentifierBlock(Block):
         """
         from cosim.narx import NARX
 
+        self.sync()
         d = self.estimator.to_dict()
         d["input_offset"] = [float(v) for v in self._u_off]
         d["input_scale"] = [float(v) for v in self._u_sc]
@@ -196,21 +261,26 @@ class NarxOnnxBlock(Block):
         self.u0 = np.zeros(n_u) if u0 is None else np.asarray(u0, dtype=float).reshape(-1)
         if self.u0.shape != (n_u,):
             raise ValueError(f"block {name!r}: u0 must have {n_u} values, got {self.u0.shape}")
-        L_u = max(spec.input_history, 1) + 1
-        L_y = max(spec.output_history, 1)
         dt = self.model.dtype
-        # delay lines in the network's dtype, so the regressor is gathered with np.take(out=...)
-        self._ul = np.zeros((L_u, n_u), dtype=dt)  # row j = u(k-j)
-        self._yl = np.zeros((L_y, n_y), dtype=dt)  # row j = y(k-1-j)
-        self._ulf = self._ul.reshape(-1)
-        self._ylf = self._yl.reshape(-1)
-        self._iu = np.array([j * n_u + c for c, j in spec.input_columns], dtype=np.intp)
-        self._iy = np.array([(j - 1) * n_y + c for c, j in spec.output_columns], dtype=np.intp)
-        self._nxu = self._iu.size
+        # one ring of rows [u(m), y(m-1)] in the network's dtype: the regressor of sample k is a single
+        # gather (take with out=) from the rows k - D .. k, with no shifting of delay lines
+        n_s = n_u + n_y
+        R = max(spec.input_history, spec.output_history - 1, 0) + 1
+        self._ring = np.zeros((R, n_s), dtype=dt)
+        self._ringf = self._ring.reshape(-1)
+        self._ring_u = [self._ring[r, :n_u] for r in range(R)]
+        self._ring_y = [self._ring[r, n_u:] for r in range(R)]
+        self._idx = [np.array([((p - j) % R) * n_s + c for c, j in spec.input_columns]
+                              + [((p - j + 1) % R) * n_s + n_u + c for c, j in spec.output_columns], dtype=np.intp)
+                     for p in range(R)]
+        self._R = R
+        self._p = 0  # ring row of the current sample
+        self._ft = self.has_feedthrough  # a property that scans the ports: read once, not every step
+        self._free = feedback == "free-run"
         self._x = np.zeros((1, spec.n_features), dtype=dt)
-        self._xu = self._x[0, : self._nxu]
-        self._xy = self._x[0, self._nxu:]
+        self._x0 = self._x[0]
         self._out = np.zeros((1, n_y), dtype=dt)
+        self._out0 = self._out[0]
         sess = self.model.session
         self._binding = sess.io_binding()
         self._binding.bind_ortvalue_input("regressor", ort.OrtValue.ortvalue_from_numpy(self._x))
@@ -219,29 +289,33 @@ class NarxOnnxBlock(Block):
 
     def setup(self, t0, h, n_steps):
         self._reset_inputs()
-        self._ul[:] = self.u0
-        self._yl[:] = self.y0
+        n_u = self.u0.size
+        self._ring[:, :n_u] = self.u0
+        self._ring[:, n_u:] = self.y0
+        self._p = 0
+        self._u_in = self.u[:n_u]  # views of the input vector, which the master updates in place
+        self._y_in = self.u[n_u:]
         if self.has_feedthrough:
             self.y[:] = self.y0
         else:
             self._predict()
 
     def _predict(self):
-        np.take(self._ulf, self._iu, out=self._xu)
-        np.take(self._ylf, self._iy, out=self._xy)
+        self._ringf.take(self._idx[self._p], out=self._x0)
         self._sess.run_with_iobinding(self._binding)
-        self.y[:] = self._out[0]
+        self.y[:] = self._out0
 
     def evaluate(self, t):
-        self._ul[0] = self.u[: self._ul.shape[1]]
+        self._ring_u[self._p][:] = self._u_in
         self._predict()
 
     def step(self, t, h):
-        nu = self._ul.shape[1]
-        self._ul[0] = self.u[:nu]
-        self._ul[1:] = self._ul[:-1].copy()  # in place: the flat views stay valid
-        self._yl[1:] = self._yl[:-1].copy()
-        self._yl[0] = self.y if self.feedback == "free-run" else self.u[nu:]
-        if not self.has_feedthrough:
+        p = self._p
+        self._ring_u[p][:] = self._u_in
+        p = p + 1 if p + 1 < self._R else 0
+        # the next row holds y(k): the block's own estimate (free-run) or the measured output
+        self._ring_y[p][:] = self.y if self._free else self._y_in
+        self._p = p
+        if not self._ft:
             self._predict()  # y_hat(k+1) uses u(k), y(k) and older samples only
         return Status.OK

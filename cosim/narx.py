@@ -295,9 +295,9 @@ class NARX:
         return self
 
     def _online_pass(self, Us, Ys, Y) -> None:
-        X, T = self.spec_.build(Us, Ys)
-        if len(X) == 0:
+        if len(Us) <= self.spec_.max_lag:  # not one whole regressor yet (a short first chunk of a loaded model)
             return
+        X, T = self.spec_.build(Us, Ys)
         w = {k: v[None] for k, v in self.weights_.items()}
         res = fann.online_run(w, X, T, self.learning_rate, self.activation, limit=self.divergence_limit, store=True)
         weights = None if res.diverged[0] else {k: v[0] for k, v in res.weights.items()}

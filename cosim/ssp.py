@@ -15,6 +15,9 @@ and returns the :class:`~cosim.master.System` (scalar ports), the experiment and
 
 from __future__ import annotations
 
+import ctypes.util
+import os
+import sys
 import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
@@ -24,7 +27,7 @@ from pathlib import Path
 from cosim.blocks import FMUBlock
 from cosim.master import System
 
-__all__ = ["export_ssp", "import_ssp", "SSPExperiment", "NS"]
+__all__ = ["export_ssp", "import_ssp", "SSPExperiment", "NS", "engine_environment"]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -34,6 +37,19 @@ NS = {
 _ANNOTATION = "org.pgk-cosim.experiment"
 for _p, _u in NS.items():
     ET.register_namespace(_p, _u)
+
+
+def engine_environment(env=None) -> dict:
+    """The environment in which to run an independent SSP engine (Ecos, libcosim) in a subprocess.
+
+    Ecos (ecospy) links oneTBB (``libtbb.so.12``). Where the system has none, the library of PyPI's
+    ``tbb`` package in this environment's ``lib`` folder is put on the library path.
+    """
+    env = dict(os.environ if env is None else env)
+    lib = os.path.join(sys.prefix, "lib")
+    if ctypes.util.find_library("tbb") is None and os.path.isfile(os.path.join(lib, "libtbb.so.12")):
+        env["LD_LIBRARY_PATH"] = os.pathsep.join(filter(None, [lib, env.get("LD_LIBRARY_PATH")]))
+    return env
 
 
 @dataclass(frozen=True)

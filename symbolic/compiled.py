@@ -184,6 +184,37 @@ class CompiledFunction:
         self._res1 = (ctypes.c_void_p * max(self.n_out, 1))(*[o.ctypes.data for o in self._out1])
         self._strides1 = (ctypes.c_long * max(self.n_in, 1))()
 
+    def bind(self, inputs, outputs):
+        """A zero-argument call evaluating one sample on the caller's fixed buffers, with no copies.
+
+        ``inputs`` and ``outputs`` are C-contiguous float64 arrays of sizes ``nnz_in`` and
+        ``nnz_out``; their addresses are taken once, so the caller updates them in place
+        between calls (the fastest path, e.g. for per-sample loops in a co-simulation step).
+        """
+        inputs, outputs = list(inputs), list(outputs)
+        if len(inputs) != self.n_in or len(outputs) != self.n_out:
+            raise TypeError(f"{self.name} binds {self.n_in} inputs and {self.n_out} outputs, "
+                            f"got {len(inputs)} and {len(outputs)}")
+        arrays = inputs + outputs
+        for a, size in zip(arrays, self.in_sizes + self.out_sizes):
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
+                    and a.size == size):
+                raise ValueError(f"{self.name}: buffers must be C-contiguous float64 arrays of sizes "
+                                 f"{self.in_sizes + self.out_sizes}, got "
+                                 f"{[getattr(b, 'size', None) for b in arrays]}")
+        args = (ctypes.c_void_p * max(self.n_in, 1))(*[a.ctypes.data for a in inputs])
+        res = (ctypes.c_void_p * max(self.n_out, 1))(*[a.ctypes.data for a in outputs])
+        strides = (ctypes.c_long * max(self.n_in, 1))()
+        entry, name = self._batch, self.name
+
+        def call() -> None:
+            status = entry(1, args, strides, res)
+            if status:
+                raise RuntimeError(f"{name}: generated C returned status {status}")
+
+        call.buffers = (arrays, args, res, strides)  # kept alive as long as the call
+        return call
+
     def call1(self, *inputs) -> list[np.ndarray]:
         """Evaluate one sample through fixed buffers (the low-overhead path); returns fresh arrays."""
         if len(inputs) != self.n_in:

@@ -37,6 +37,18 @@ A third builder serves on-line learning rather than a trained model:
     differentiation. ``weights`` is the flat vector of :func:`cosim.fann.flatten`,
     ``[W1.ravel(), b1, W2.ravel(), b2]`` with ``W1`` of shape ``(n_h, n_x)`` and ``W2`` of
     shape ``(n_y, n_h)`` raveled row by row.
+
+``narx_online_stream_function(input_lags, input_delay, output_lags, n_h, activation)`` ->
+``narx_online_stream(weights, line, sample, offset, scale, gamma, limit) ->
+(y_hat, y_out, weights_next, line_next, scaled, n_ok)``
+    the same update with the streaming around it, for a learner that calls C once per
+    sample: the raw sample ``[u(k), y(k)]`` is scaled, ``scaled = (sample - offset) / scale``;
+    the regressor of sample ``k`` is gathered from it and from the delay line of the past
+    scaled samples, ``line = [scaled(k-1), .., scaled(k-k0)]`` (``k0`` the largest lag),
+    and ``line_next`` is the line one sample later. ``y_out = offset_y + scale_y * y_hat``
+    is the estimate in the units of the sample, and ``n_ok`` counts the entries of
+    ``weights_next`` with ``|w| <= limit`` (a NaN fails the comparison), so the update
+    diverged unless ``n_ok == n_w``.
 """
 
 from __future__ import annotations
@@ -44,8 +56,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-__all__ = ["narx_regressor_function", "narx_step_function", "narx_online_update_function", "narx_state_names",
-           "narx_dimensions"]
+__all__ = ["narx_regressor_function", "narx_step_function", "narx_online_update_function",
+           "narx_online_stream_function", "narx_state_names", "narx_dimensions"]
 
 _REQUIRED = ("activation", "input_lags", "input_delay", "output_lags", "input_offset", "input_scale",
              "output_offset", "output_scale", "W1", "b1", "W2", "b2")
@@ -198,3 +210,61 @@ def narx_online_update_function(n_x: int, n_h: int, n_y: int, activation: str = 
     w_next = w - gamma * ca.gradient(E, w)
     return ca.Function("narx_online_update", [w, x, target, gamma], [y_hat, w_next],
                        ["weights", "x", "target", "gamma"], ["y_hat", "weights_next"], {"cse": True})
+
+
+def narx_online_stream_function(input_lags, input_delay, output_lags, n_h: int,
+                                activation: str = "tanh") -> ca.Function:
+    """:func:`narx_online_update_function` with the scaling, delay line and divergence test around it.
+
+    Parameters
+    ----------
+    input_lags, input_delay : sequence of int
+        Per input channel: number of lags and first lag (eq. (7); layout of :mod:`cosim.regressors`).
+    output_lags : sequence of int
+        Per output channel: number of lags, lags ``1 .. n``.
+    n_h : int
+        Hidden neurons, >= 1.
+    activation : {"tanh", "rbf"}
+
+    Returns
+    -------
+    casadi.Function
+        ``narx_online_stream(weights[n_w], line[k0 n_s], sample[n_s], offset[n_s], scale[n_s], gamma, limit)
+        -> (y_hat[n_y], y_out[n_y], weights_next[n_w], line_next[k0 n_s], scaled[n_s], n_ok)`` with
+        ``n_s = n_u + n_y`` (layout: module docstring).
+    """
+    lags = [int(v) for v in input_lags]
+    delay = [int(v) for v in input_delay]
+    ylags = [int(v) for v in output_lags]
+    if len(delay) != len(lags):
+        raise ValueError(f"input_delay has {len(delay)} entries but input_lags has {len(lags)}")
+    if not ylags or min(lags + delay + ylags, default=0) < 0:
+        raise ValueError(f"need >= 1 output channel and lags/delays >= 0, got input_lags={lags}, "
+                         f"input_delay={delay}, output_lags={ylags}")
+    _, _, ucols, ycols = _columns({"input_lags": lags, "input_delay": delay, "output_lags": ylags})
+    n_u, n_y = len(lags), len(ylags)
+    n_s = n_u + n_y
+    n_x = len(ucols) + len(ycols)
+    if n_x == 0:
+        raise ValueError(f"the regressor is empty: input_lags={lags}, output_lags={ylags}")
+    k0 = max([j for _, j in ucols] + ylags)
+    update = narx_online_update_function(n_x, n_h, n_y, activation)
+    n_w = update.nnz_in(0)
+    w = ca.SX.sym("weights", n_w)
+    line = ca.SX.sym("line", k0 * n_s)
+    sample = ca.SX.sym("sample", n_s)
+    offset = ca.SX.sym("offset", n_s)
+    scale = ca.SX.sym("scale", n_s)
+    gamma = ca.SX.sym("gamma")
+    limit = ca.SX.sym("limit")
+    scaled = (sample - offset) / scale
+    rows = [scaled] + [line[n_s * j : n_s * (j + 1)] for j in range(k0)]  # rows[j] = scaled(k - j)
+    x = ca.vertcat(*[rows[j][c] for c, j in ucols], *[rows[j][n_u + c] for c, j in ycols])
+    y_hat, w_next = update(w, x, scaled[n_u:], gamma)
+    y_out = offset[n_u:] + scale[n_u:] * y_hat
+    line_next = ca.vertcat(*rows[:k0]) if k0 else ca.SX(0, 1)
+    n_ok = ca.sum1(ca.le(ca.fabs(w_next), limit))
+    return ca.Function("narx_online_stream", [w, line, sample, offset, scale, gamma, limit],
+                       [y_hat, y_out, w_next, line_next, scaled, n_ok],
+                       ["weights", "line", "sample", "offset", "scale", "gamma", "limit"],
+                       ["y_hat", "y_out", "weights_next", "line_next", "scaled", "n_ok"], {"cse": True})

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 import sys
 from pathlib import Path
@@ -17,16 +16,16 @@ from symbolic.pgk6 import Robot
 def _use_pip_tbb() -> None:
     """Ecos (ecospy), an independent FMI importer of the tests, links oneTBB (libtbb.so.12).
 
-    Without the system library, use the one of PyPI's ``tbb`` package (a test dependency) from the
-    environment's ``lib`` folder: preload it for this process and put the folder on the library
-    path of the importer subprocesses.
+    Without the system library, use the one of PyPI's ``tbb`` package (a test dependency): put it
+    on the library path of the importer subprocesses (:func:`cosim.ssp.engine_environment`) and
+    preload it for the tests that import ecospy in this process.
     """
-    if ctypes.util.find_library("tbb"):
-        return
-    lib = Path(sys.prefix) / "lib"
-    if (lib / "libtbb.so.12").is_file():
-        ctypes.CDLL(str(lib / "libtbb.so.12"), mode=ctypes.RTLD_GLOBAL)
-        os.environ["LD_LIBRARY_PATH"] = os.pathsep.join(filter(None, [str(lib), os.environ.get("LD_LIBRARY_PATH")]))
+    from cosim.ssp import engine_environment
+
+    env = engine_environment()
+    if env.get("LD_LIBRARY_PATH") != os.environ.get("LD_LIBRARY_PATH"):
+        os.environ["LD_LIBRARY_PATH"] = env["LD_LIBRARY_PATH"]
+        ctypes.CDLL(str(Path(sys.prefix) / "lib" / "libtbb.so.12"), mode=ctypes.RTLD_GLOBAL)
 
 
 _use_pip_tbb()

@@ -77,3 +77,19 @@ def test_wrong_input_count(robot):
         robot.compiled["ik"](np.zeros(6), np.zeros(6))
     with pytest.raises(TypeError, match="ik takes 1 inputs, got 2"):
         robot.compiled["ik"].call1(np.zeros(6), np.zeros(6))
+
+
+def test_bind_evaluates_in_place_on_fixed_buffers(robot):
+    f = robot.compiled["ik"]
+    pose = robot.params.home_pose.copy()
+    q = np.empty(6)
+    call = f.bind([pose], [q])
+    call()
+    np.testing.assert_array_equal(q, robot.ik(pose))
+    pose[2] += 0.01  # updated in place: the next call sees it
+    call()
+    np.testing.assert_array_equal(q, robot.ik(pose))
+    with pytest.raises(ValueError, match=r"ik: buffers must be C-contiguous float64 arrays of sizes \[6, 6\]"):
+        f.bind([np.zeros(5)], [q])
+    with pytest.raises(TypeError, match="ik binds 1 inputs and 1 outputs, got 2 and 1"):
+        f.bind([pose, pose], [q])

@@ -215,6 +215,31 @@ def test_partial_fit_in_chunks_equals_one_pass():
         np.testing.assert_allclose(parts.weights_[k], whole.weights_[k], rtol=1e-12)
 
 
+def test_partial_fit_history_survives_a_reused_buffer():
+    # regression: the estimator kept views of the caller's arrays as the history of the next chunk
+    U, Y = teacher_data(200)
+    ref = NARX(2, 2, hidden=3, learning_rate=0.1, scaling="none", random_state=2)
+    ref.partial_fit(U[:100], Y[:100]).partial_fit(U[100:], Y[100:])
+    model = NARX(2, 2, hidden=3, learning_rate=0.1, scaling="none", random_state=2)
+    bu, by = U[:100].copy(), Y[:100].copy()
+    model.partial_fit(bu, by)
+    bu[:], by[:] = 1e3, -1e3  # the caller reuses its buffers
+    model.partial_fit(U[100:], Y[100:])
+    np.testing.assert_array_equal(model.online_estimates_, ref.online_estimates_)
+    # the same after fit, and for a loaded model fed chunks shorter than its lags
+    model = NARX(2, 2, hidden=3, learning_rate=0.1, scaling="none", random_state=2)
+    bu, by = U[:100].copy(), Y[:100].copy()
+    model.fit(bu, by)
+    bu[:], by[:] = 1e3, -1e3
+    model.partial_fit(U[100:], Y[100:])
+    np.testing.assert_array_equal(model.online_estimates_, ref.online_estimates_)
+    lag3 = NARX(3, 3, hidden=3, learning_rate=0.1, scaling="none", random_state=2).fit(U, Y).to_dict()
+    loaded, one = NARX.from_dict(lag3), NARX.from_dict(lag3)
+    loaded.partial_fit(U[:2], Y[:2]).partial_fit(U[2:10], Y[2:10])
+    one.partial_fit(U[:10], Y[:10])
+    np.testing.assert_array_equal(loaded.online_estimates_, one.online_estimates_)
+
+
 def test_divergence_is_a_result_not_an_exception():
     U, Y = teacher_data(300)
     model = NARX(1, 1, hidden=5, learning_rate=500.0, random_state=0, divergence_limit=1e3).fit(U, Y)
