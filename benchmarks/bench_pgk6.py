@@ -102,7 +102,6 @@ def main(argv=None) -> None:
     acc = rng.uniform(-3, 3, (n, 6))
     robot.inverse_dynamics(pose[:2], vel[:2], acc[:2])  # compile / load outside the timing
 
-    tracemalloc.start()
     rows = []
     t_np = _median_time(lambda: numpy_inverse_dynamics(robot.params, pose, vel, acc), args.repeat) / n
     rows.append(("numpy Newton-Euler, vectorised (baseline)", t_np))
@@ -119,6 +118,9 @@ def main(argv=None) -> None:
     zn = np.zeros((6, n))
     rows.append(("CasADi interpreted Function.map(N)", _median_time(
         lambda: fmap(pose.T, vel.T, acc.T, np.full((1, n), mp), zn, zn), max(3, args.repeat // 2)) / n))
+    # peak memory in a separate pass: tracing allocations would slow the Python-side rows above
+    tracemalloc.start()
+    robot.inverse_dynamics(pose, vel, acc)
     _, peak_py = tracemalloc.get_traced_memory()
     tracemalloc.stop()
 
@@ -129,7 +131,7 @@ def main(argv=None) -> None:
     for name, t in rows:
         print(f"| {name:<50} | {t * 1e6:>15.3f} | {t_np / t:>8.2f}x |")
     print(f"max |C - numpy| over the batch: {diff:.2e} N")
-    print(f"peak memory: Python allocations {peak_py / 2**20:.1f} MiB, "
+    print(f"peak memory of one batch call (N = {n}): Python allocations {peak_py / 2**20:.1f} MiB; "
           f"process max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
     print("targets: <= 1 us per evaluation in batch, <= 20 us per single-sample Python call")
 

@@ -145,7 +145,7 @@ def dynamics_functions(params: RobotParameters) -> dict[str, ca.Function]:
     p = ca.gradient(L, vel)                                   # dL/dq_p_dot
     dL_dq = ca.gradient(L, pose)
     dp_dt_bias = ca.jtimes(p, pose, vel)                      # d/dt(dL/dq_p_dot) without the q_p_ddot term
-    M_task = ca.jacobian(p, vel)                              # = d^2 T / d q_p_dot^2
+    M_task = ca.hessian(T, vel)[0]                            # d^2 T / d q_p_dot^2 (T is quadratic in q_p_dot)
     Q_bias = dp_dt_bias - dL_dq                               # Coriolis, centripetal and gravity
     Q_gen = ca.mtimes(M_task, acc) + Q_bias
     J_inv = ca.jacobian(q, pose)
