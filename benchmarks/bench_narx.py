@@ -106,6 +106,21 @@ def main(argv=None) -> int:
     pf = median_time(lambda: NARX(1, 1, hidden=7, learning_rate=0.25, random_state=0).partial_fit(U, Y),
                      args.repeats) / n * 1e6
     rows.append(("NARX.partial_fit (incl. setup, metrics)", pf, base / pf))
+    from cosim.online_learner import OnlineLearner
+
+    def compiled_learner():
+        # the co-simulation identifier's engine: one generated-C update per sample on fixed buffers
+        Us, Ys = (U - uo) / us, (Y - yo) / ys
+        est = NARX(1, 1, hidden=7, learning_rate=0.25, random_state=0, scaling="none").partial_fit(Us[:2], Ys[:2])
+        learner = OnlineLearner(est, 6, 6, capacity=n + 2)
+        samples = np.hstack([Us, Ys])
+        t0 = time.perf_counter()
+        for row in samples:
+            learner.learn(row)
+        return time.perf_counter() - t0
+
+    cl = statistics.median(compiled_learner() for _ in range(args.repeats)) / n * 1e6
+    rows.append(("cosim.online_learner.OnlineLearner, generated C, one sample per call", cl, base / cl))
     B = 440
     wb = {k: np.repeat(v[None], B, axis=0) for k, v in w.items()}
     eb = median_time(lambda: fann.online_run(wb, X, T, np.linspace(0.01, 1, B), "tanh"), args.repeats) / n / B * 1e6
