@@ -41,12 +41,7 @@ class ARX:
         """Least-squares fit on channel series ``U`` (N, n_inputs) and ``Y`` (N, n_outputs); returns ``self``."""
         if not self.ridge >= 0:
             raise ValueError(f"ridge must be >= 0, got {self.ridge!r}")
-        U = np.asarray(U, dtype=float)
-        Y = np.asarray(Y, dtype=float)
-        n_in = U.shape[1] if U.ndim == 2 else 1
-        n_out = Y.shape[1] if Y.ndim == 2 else 1
-        spec = RegressorSpec.create(n_in, n_out, self.input_lags, self.output_lags, self.input_delay)
-        U, Y = spec.check_data(U, Y)
+        spec, U, Y = RegressorSpec.for_data(U, Y, self.input_lags, self.output_lags, self.input_delay)
         X, T = spec.build(U, Y)
         # centre and scale the columns so the least-squares problem is well conditioned
         mu, sd = X.mean(axis=0), X.std(axis=0)

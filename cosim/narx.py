@@ -196,12 +196,8 @@ class NARX:
     # ------------------------------------------------------------------ setup helpers
     def _setup(self, U, Y, input_names, output_names, input_units, output_units):
         self._validate()
-        U = np.asarray(U, dtype=float)
-        Y = np.asarray(Y, dtype=float)
-        n_in = U.shape[1] if U.ndim == 2 else 1
-        n_out = Y.shape[1] if Y.ndim == 2 else 1
-        spec = RegressorSpec.create(n_in, n_out, self.input_lags, self.output_lags, self.input_delay)
-        U, Y = spec.check_data(U, Y)
+        spec, U, Y = RegressorSpec.for_data(U, Y, self.input_lags, self.output_lags, self.input_delay)
+        n_in, n_out = spec.n_inputs, spec.n_outputs
         self.spec_ = spec
         self.input_names_ = _names(input_names, n_in, "u", "input_names")
         self.output_names_ = _names(output_names, n_out, "y", "output_names")

@@ -93,6 +93,20 @@ class RegressorSpec:
             )
         return spec
 
+    @classmethod
+    def for_data(cls, U, Y, input_lags=1, output_lags=1, input_delay=1):
+        """The spec for channel series ``U`` (N, n_inputs) and ``Y`` (N, n_outputs), and the series checked by it.
+
+        Returns ``(spec, U, Y)`` with ``U`` and ``Y`` as validated 2-D float arrays.
+        """
+        U = np.asarray(U, dtype=float)
+        Y = np.asarray(Y, dtype=float)
+        n_in = U.shape[1] if U.ndim == 2 else 1
+        n_out = Y.shape[1] if Y.ndim == 2 else 1
+        spec = cls.create(n_in, n_out, input_lags, output_lags, input_delay)
+        U, Y = spec.check_data(U, Y)
+        return spec, U, Y
+
     @property
     def n_inputs(self) -> int:
         return len(self.input_lags)

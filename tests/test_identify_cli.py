@@ -11,22 +11,9 @@ import pytest
 from cosim.commands import identify
 from cosim.datafiles import write_csv, write_npz
 from cosim.narx import NARX
-from cosim import fann
 from cosim.onnx_export import load_onnx
 
-
-def teacher_data(N, seed=0):
-    """Data of a known NARX network (2 inputs, 2 outputs, lags 1/1)."""
-    rng = np.random.default_rng(seed)
-    w = fann.init_weights(4, 4, 2, 123)
-    w["W2"] *= 0.6
-    t = np.arange(N)
-    U = np.column_stack([np.sin(0.05 * t) + 0.3 * rng.standard_normal(N),
-                         np.cos(0.031 * t) + 0.3 * rng.standard_normal(N)])
-    Y = np.zeros((N, 2))
-    for k in range(1, N):
-        Y[k] = fann.forward(w, np.concatenate([U[k - 1], Y[k - 1]])[None], "tanh")[0]
-    return U, Y
+from _narx_data import teacher_data
 
 
 def run(argv):

@@ -10,20 +10,7 @@ from cosim import fann
 from cosim.narx import NARX, NotFittedError
 from cosim.regressors import RegressorSpec
 
-
-def teacher_data(N=600, seed=0, n_h=4):
-    """Data from a known NARX network (2 inputs, 2 outputs, lags 1/1, delay 1): the system to recover."""
-    rng = np.random.default_rng(seed)
-    w = fann.init_weights(4, n_h, 2, 123)
-    w["W2"] *= 0.6
-    t = np.arange(N)
-    U = np.column_stack([np.sin(0.05 * t) + 0.3 * rng.standard_normal(N),
-                         np.cos(0.031 * t) + 0.3 * rng.standard_normal(N)])
-    Y = np.zeros((N, 2))
-    for k in range(1, N):
-        x = np.concatenate([U[k - 1], Y[k - 1]])
-        Y[k] = fann.forward(w, x[None], "tanh")[0]
-    return U, Y
+from _narx_data import teacher_data
 
 
 # ------------------------------------------------------------------------------ regressors

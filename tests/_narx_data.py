@@ -1,0 +1,21 @@
+"""Test data of a known NARX system, shared by the NARX tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cosim import fann
+
+
+def teacher_data(N=600, seed=0, n_h=4):
+    """Data from a known NARX network (2 inputs, 2 outputs, lags 1/1, delay 1): the system to recover."""
+    rng = np.random.default_rng(seed)
+    w = fann.init_weights(4, n_h, 2, 123)
+    w["W2"] *= 0.6
+    t = np.arange(N)
+    U = np.column_stack([np.sin(0.05 * t) + 0.3 * rng.standard_normal(N),
+                         np.cos(0.031 * t) + 0.3 * rng.standard_normal(N)])
+    Y = np.zeros((N, 2))
+    for k in range(1, N):
+        Y[k] = fann.forward(w, np.concatenate([U[k - 1], Y[k - 1]])[None], "tanh")[0]
+    return U, Y
