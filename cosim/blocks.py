@@ -41,6 +41,7 @@ __all__ = [
     "Status",
     "Port",
     "StepDiscarded",
+    "RollbackError",
     "FMUCallError",
     "Block",
     "PythonBlock",
@@ -60,6 +61,10 @@ class Status(enum.IntEnum):
     DISCARD = 2
     ERROR = 3
     FATAL = 4
+
+
+class RollbackError(RuntimeError):
+    """A block was asked to save or restore its state but cannot (``can_rollback`` is False)."""
 
 
 class StepDiscarded(Exception):
@@ -247,12 +252,12 @@ class Block:
         return Status.OK
 
     def save(self) -> None:
-        """Store a snapshot of the internal state (one slot)."""
-        raise NotImplementedError(f"block {self.name!r} ({type(self).__name__}) cannot roll back")
+        """Store a snapshot of the internal state (one slot); :class:`RollbackError` if not supported."""
+        raise RollbackError(f"block {self.name!r} ({type(self).__name__}) cannot roll back")
 
     def restore(self) -> None:
-        """Return to the snapshot stored by :meth:`save`."""
-        raise NotImplementedError(f"block {self.name!r} ({type(self).__name__}) cannot roll back")
+        """Return to the snapshot stored by :meth:`save`; :class:`RollbackError` if not supported."""
+        raise RollbackError(f"block {self.name!r} ({type(self).__name__}) cannot roll back")
 
     def close(self) -> None:
         """Free every resource; safe to call more than once and after a failed setup."""

@@ -344,3 +344,17 @@ def test_summary_reports_tracking_rms_and_snr_by_their_definitions():
     expected = 10 * np.log10(np.sum(ref ** 2, axis=0) / (11 * np.array([0.01, 0.04])))
     np.testing.assert_allclose(s["snr_db"]["est"]["per_channel"], expected, rtol=1e-12)
     assert s["snr_db"]["est"]["med"] == pytest.approx(expected.mean())
+
+
+def test_a_block_without_rollback_says_so():
+    from cosim.blocks import Block, RollbackError
+
+    class Plain(Block):
+        pass
+
+    blk = Plain("plain", [], [])
+    assert not blk.can_rollback
+    with pytest.raises(RollbackError, match="block 'plain' \\(Plain\\) cannot roll back"):
+        blk.save()
+    with pytest.raises(RollbackError, match="cannot roll back"):
+        blk.restore()
