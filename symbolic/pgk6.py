@@ -176,21 +176,18 @@ class Robot:
 
     def jacobian(self, pose) -> np.ndarray:
         """``J`` of eq. (2), ``q_p_dot = J q_dot``: shape (6, 6) or (N, 6, 6)."""
-        x, single = _samples("pose", pose, 6)
-        J, _ = self._eval("jacobian", single, x)
-        J = _as_matrices(J, single)
-        if not np.all(np.isfinite(J)):
-            self._raise_unreachable(x)
-        return J
+        return self._jacobian_output(pose, 0)
 
     def jacobian_inverse(self, pose) -> np.ndarray:
         """``J_inv = dq/dq_p`` (the ``l_ij`` of eq. 4): shape (6, 6) or (N, 6, 6)."""
+        return self._jacobian_output(pose, 1)
+
+    def _jacobian_output(self, pose, which: int) -> np.ndarray:
         x, single = _samples("pose", pose, 6)
-        _, Ji = self._eval("jacobian", single, x)
-        Ji = _as_matrices(Ji, single)
-        if not np.all(np.isfinite(Ji)):
+        M = _as_matrices(self._eval("jacobian", single, x)[which], single)
+        if not np.all(np.isfinite(M)):
             self._raise_unreachable(x)
-        return Ji
+        return M
 
     def condition(self, pose) -> np.ndarray | float:
         """Conditioning measure: the 2-norm condition number of ``J_inv`` with its angular columns

@@ -124,12 +124,15 @@ def test_freerun_sensitivity_matches_finite_differences(activation):
     np.testing.assert_allclose(Yh, ref, rtol=1e-13)
     theta = fann.flatten(w)
     shapes = (spec.n_features, 3, 2)
+
+    def sim(th):
+        return fann.freerun_batch({k: v[None] for k, v in fann.unflatten(th, *shapes).items()}, Xu,
+                                  Ys[:k0], spec.output_columns, activation)[0]
+
     for p in range(0, theta.size, 3):
         tp, tm = theta.copy(), theta.copy()
         tp[p] += 1e-6
         tm[p] -= 1e-6
-        sim = lambda th: fann.freerun_batch({k: v[None] for k, v in fann.unflatten(th, *shapes).items()}, Xu,  # noqa
-                                            Ys[:k0], spec.output_columns, activation)[0]
         np.testing.assert_allclose(J[:, :, p], (sim(tp) - sim(tm)) / 2e-6, rtol=1e-5, atol=1e-8)
 
 
@@ -320,8 +323,6 @@ def mimo_model():
 
 
 def _stream(f, U, Y, k0, free):
-    import casadi as ca  # noqa: F401
-
     s = np.zeros(f.size1_in(2))
     out, prev = [], None
     for k in range(len(U)):
