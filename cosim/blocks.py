@@ -175,6 +175,9 @@ class Block:
     """
 
     can_rollback = False
+    #: Set by the master before a run: the block may be restored to a state before its current
+    #: communication point (a Discard retry); FMU blocks pass it on to doStep.
+    may_roll_back = False
     #: A sampling block (a discrete-time estimator or filter) uses its inputs at ``t_k`` only:
     #: Gauss-Seidel never refreshes them with values of ``t_{k+1}``.
     samples_inputs = False
@@ -470,6 +473,10 @@ def fmu_ports(model_description, groups: Mapping[str, Sequence[str]] | None = No
         missing = [n for n in names if n not in variables]
         if missing:
             raise ValueError(f"FMU {model_description.modelName!r}: port {port!r} names unknown variables {missing}")
+        other = [f"{n} ({variables[n].type})" for n in names if variables[n].type not in real]
+        if other:
+            raise ValueError(f"FMU {model_description.modelName!r}: port {port!r} groups non-Real variables {other}; "
+                             "ports carry Real values only")
 
     def unit_of(v):
         if v.unit:
@@ -562,17 +569,27 @@ class _FMUBase(Block):
                 allowed = sorted(v.name for v in md.modelVariables if v.causality == "parameter")
                 raise ValueError(f"block {name!r}: {key!r} is not a parameter or a state start value of "
                                  f"{md.modelName}; parameters are {allowed}")
-        ints = ("Integer", "Int32")
-        self._param_vr = [variables[k].valueReference for k in self.parameters if variables[k].type not in ints]
-        self._param_val = [float(v) for k, v in self.parameters.items() if variables[k].type not in ints]
-        self.integer_parameters = frozenset(k for k in self.parameters if variables[k].type in ints)
-        self._iparam_vr = [variables[k].valueReference for k in self.parameters if variables[k].type in ints]
-        self._iparam_val = []
+        # FMI 2 value references are unique per base type only: each parameter goes through the
+        # setter of its own type, and types without one here are refused by name
+        setter_type = {"Real": "real", "Float64": "real", "Integer": "int", "Int32": "int", "Boolean": "bool"}
+        if md.fmiVersion.startswith("2"):
+            setter_type["Enumeration"] = "int"
+        by_type: dict[str, list] = {"real": [], "int": [], "bool": []}
         for k, v in self.parameters.items():
-            if variables[k].type in ints:
-                if isinstance(v, bool) or int(v) != v:
-                    raise ValueError(f"block {name!r}: parameter {k!r} is an integer, got {v!r}")
-                self._iparam_val.append(int(v))
+            t = setter_type.get(variables[k].type)
+            if t is None:
+                raise ValueError(f"block {name!r}: parameter {k!r} has type {variables[k].type}, which this block "
+                                 "cannot set (Real/Float64, Integer/Int32 and Boolean are supported)")
+            if t == "int" and (isinstance(v, bool) or int(v) != v):
+                raise ValueError(f"block {name!r}: parameter {k!r} is an integer, got {v!r}")
+            if t == "bool" and not isinstance(v, (bool, np.bool_)) and v not in (0, 1):
+                raise ValueError(f"block {name!r}: parameter {k!r} is a Boolean, got {v!r}")
+            by_type[t].append((variables[k].valueReference, {"real": float, "int": int, "bool": bool}[t](v)))
+        self._param_vr, self._param_val = [vr for vr, _ in by_type["real"]], [x for _, x in by_type["real"]]
+        self._iparam_vr, self._iparam_val = [vr for vr, _ in by_type["int"]], [x for _, x in by_type["int"]]
+        self._bparam_vr, self._bparam_val = [vr for vr, _ in by_type["bool"]], [x for _, x in by_type["bool"]]
+        self.integer_parameters = frozenset(k for k in self.parameters if setter_type[variables[k].type] == "int")
+        self.boolean_parameters = frozenset(k for k in self.parameters if setter_type[variables[k].type] == "bool")
         self.can_rollback = bool(kind.canGetAndSetFMUstate)
         self._unzip = None
         self._fmu = None
@@ -595,7 +612,9 @@ class _FMUBase(Block):
         for vrs, vals, ctype, call in ((self._param_vr, self._param_val, ctypes.c_double,
                                         "fmi2SetReal" if v2 else "fmi3SetFloat64"),
                                        (self._iparam_vr, self._iparam_val, ctypes.c_int,
-                                        "fmi2SetInteger" if v2 else "fmi3SetInt32")):
+                                        "fmi2SetInteger" if v2 else "fmi3SetInt32"),
+                                       (self._bparam_vr, self._bparam_val, ctypes.c_int if v2 else ctypes.c_bool,
+                                        "fmi2SetBoolean" if v2 else "fmi3SetBoolean")):
             if vrs:
                 n = len(vrs)
                 vr = (ctypes.c_uint * n)(*vrs)
@@ -776,11 +795,12 @@ class FMUBlock(_FMUBase):
 
     def step(self, t, h):
         self._set_inputs()
+        no_set_prior = not self.may_roll_back
         if self.fmi_version == 2:
-            st = self._do(self._c, t, h, 1)
+            st = self._do(self._c, t, h, int(no_set_prior))
         else:
             r = self._flag_refs
-            st = self._do(self._c, t, h, True, r[0], r[1], r[2], r[3])
+            st = self._do(self._c, t, h, no_set_prior, r[0], r[1], r[2], r[3])
             if st <= 1 and self._flags[1].value:
                 return Status.ERROR  # the FMU asked to terminate the simulation
         if st >= Status.FATAL:
@@ -869,6 +889,9 @@ class ModelExchangeBlock(_FMUBase):
         self._set_time = fn[p + "SetTime"]
         self._set_x = fn[p + "SetContinuousStates"]
         self._get_dx = fn[p + "GetDerivatives" if v2 else "fmi3GetContinuousStateDerivatives"]
+        self._completed = None if self.model_description.modelExchange.completedIntegratorStepNotNeeded \
+            else fn[p + "CompletedIntegratorStep"]
+        self._event_flags = (ctypes.c_int(), ctypes.c_int()) if v2 else (ctypes.c_bool(), ctypes.c_bool())
         if v2:
             self._check("fmi2SetupExperiment", fn["fmi2SetupExperiment"](self._c, 0, 0.0, t0, 0, 0.0))
         self._set_parameters()
@@ -933,11 +956,31 @@ class ModelExchangeBlock(_FMUBase):
                 k3 = self._deriv(tj + 0.5 * dt, x + 0.5 * dt * k2)
                 k4 = self._deriv(tj + dt, x + dt * k3)
                 x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            self._x[:] = x
-            self._check("SetContinuousStates", self._set_x(self._c, self._x_c, self.n_x))
-        self._check("SetTime", self._set_time(self._c, t + h))
+                self._x[:] = x
+                self._check("SetTime", self._set_time(self._c, t + (j + 1) * dt))
+                self._check("SetContinuousStates", self._set_x(self._c, self._x_c, self.n_x))
+                self._completed_step(t + (j + 1) * dt)
+        else:
+            self._check("SetTime", self._set_time(self._c, t + h))
+            self._completed_step(t + h)
         self._get_outputs()
         return Status.OK
+
+    def _completed_step(self, t):
+        """fmiCompletedIntegratorStep after an accepted integrator step, unless the FMU declares it not needed."""
+        if self._completed is None:
+            return
+        event, terminate = self._event_flags
+        call = "fmi2CompletedIntegratorStep" if self.fmi_version == 2 else "fmi3CompletedIntegratorStep"
+        # the block restores x itself (SetContinuousStates), never an FMU state: no SetFMUstate follows
+        self._check(call, self._completed(self._c, 1 if self.fmi_version == 2 else True,
+                                          ctypes.byref(event), ctypes.byref(terminate)))
+        if terminate.value:
+            raise FMUCallError(self.name, call, Status.ERROR, f"the FMU asked to terminate the simulation at "
+                                                             f"t = {t:.6g} s")
+        if event.value:
+            raise FMUCallError(self.name, call, Status.ERROR, f"the FMU asks for event mode at t = {t:.6g} s; "
+                                                             "model-exchange FMUs with events are not supported")
 
     def save(self):
         self._saved = self._x.copy()

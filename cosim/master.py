@@ -234,18 +234,24 @@ class System:
         return groups, loops
 
     def _port_cycle(self, group):
-        """A cycle of ports inside a group of blocks, or None."""
+        """A cycle of ports inside a group of blocks, or None.
+
+        Nodes are directed ports, ``(block, port, "in")`` and ``(block, port, "out")``, so an
+        input and an output of the same name are different nodes: edges run from an input to
+        the outputs that depend on it directly, and from an output to the inputs it feeds.
+        """
         members = {b.name for b in group}
-        edges: dict[str, list[str]] = {}
+        edges: dict[tuple, list[tuple]] = {}
         for b in group:
             for out, deps in b.feedthrough.items():
                 for i in deps:
-                    edges.setdefault(f"{b.name}.{i}", []).append(f"{b.name}.{out}")
+                    edges.setdefault((b.name, i, "in"), []).append((b.name, out, "out"))
         for src, dst in self._connections:
-            if src.split(".")[0] in members and dst.split(".")[0] in members:
-                edges.setdefault(src, []).append(dst)
-        color: dict[str, int] = {}
-        stack: list[str] = []
+            (sb, sp), (db, dp) = src.split("."), dst.split(".")
+            if sb in members and db in members:
+                edges.setdefault((sb, sp, "out"), []).append((db, dp, "in"))
+        color: dict[tuple, int] = {}
+        stack: list[tuple] = []
 
         def dfs(v):
             color[v] = 1
@@ -265,7 +271,7 @@ class System:
             if color.get(v, 0) == 0:
                 found = dfs(v)
                 if found:
-                    return found
+                    return [f"{b}.{p}" for b, p, _ in found]
         return None
 
     # -- running ------------------------------------------------------------------------------
@@ -375,14 +381,23 @@ class System:
                 bar = tqdm(total=n_steps, unit="step", desc=desc, mininterval=0.5)
             # after setup the blocks' y are valid at t0; all inputs are pulled in the first resolve
             plan = []
+            in_loops = {n.split(".")[0] for loop in alg_loops for n in loop}
+            # a block feeding one of its own feedthrough inputs (no cycle) needs repeated evaluation too
+            self_fed = {db for src, dst in self._connections
+                        for db, dp in [dst.split(".")] if src.split(".")[0] == db
+                        and any(dp in deps for deps in self._blocks[db].feedthrough.values())}
             for g in groups:
-                if len(g) == 1 and not (g[0].name in {n.split(".")[0] for loop in alg_loops for n in loop}):
+                if len(g) == 1 and g[0].name not in in_loops and g[0].name not in self_fed:
                     b = g[0]
                     plan.append((b, pulls[b.name], b.has_feedthrough, b.rate))
                 else:
                     plan.append((tuple(g), [pulls[b.name] for b in g], None, 0))
             step_plan = [(b, refresh[b.name] if method == "gauss-seidel" else (), b.rate,
                           discard_retries > 0 and b.can_rollback) for g in groups for b in g]
+            for b, _, _, save in step_plan:
+                # a block that may be restored to the start of its step must not be told otherwise
+                # (FMI's noSetFMUStatePriorToCurrentPoint)
+                b.may_roll_back = save
             bar_every = max(1, n_steps // 200)
             for k in range(n_steps + 1):
                 t = t0 + k * h

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes.util
 import os
+import shutil
 import sys
 import tempfile
 import xml.etree.ElementTree as ET
@@ -65,6 +66,17 @@ def _q(prefix, tag):
     return f"{{{NS[prefix]}}}{tag}"
 
 
+def _base_unit_attributes(base) -> dict[str, str]:
+    """``ssc:BaseUnit`` attributes (non-default exponents, factor, offset) of an fmpy BaseUnit."""
+    attrs = {k: str(int(getattr(base, k))) for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+             if int(getattr(base, k, 0) or 0) != 0}
+    if float(getattr(base, "factor", 1.0) or 1.0) != 1.0:
+        attrs["factor"] = repr(float(base.factor))
+    if float(getattr(base, "offset", 0.0) or 0.0) != 0.0:
+        attrs["offset"] = repr(float(base.offset))
+    return attrs
+
+
 def _scalar_names(block: FMUBlock, port: str) -> list[str]:
     return block.port_variables[port]
 
@@ -104,6 +116,7 @@ def export_ssp(system: System, path, *, name: str = "system", start_time: float 
     elements = ET.SubElement(sysel, _q("ssd", "Elements"))
     resources = {}
     units = set()
+    unit_defs = {}
     by_path = {}
     for b in system.blocks.values():
         key = b.path.resolve()
@@ -112,6 +125,8 @@ def export_ssp(system: System, path, *, name: str = "system", start_time: float 
             by_path[key] = fname
             resources[fname] = b.path
         fname = by_path[key]
+        for ud in b.model_description.unitDefinitions:
+            unit_defs.setdefault(ud.name, ud.baseUnit)
         comp = ET.SubElement(elements, _q("ssd", "Component"),
                              {"name": b.name, "type": "application/x-fmu-sharedlibrary", "source": f"resources/{fname}"})
         conns = ET.SubElement(comp, _q("ssd", "Connectors"))
@@ -132,7 +147,9 @@ def export_ssp(system: System, path, *, name: str = "system", start_time: float 
             params = ET.SubElement(pset, _q("ssv", "Parameters"))
             for key, val in b.parameters.items():
                 p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": key})
-                if key in b.integer_parameters:
+                if key in b.boolean_parameters:
+                    ET.SubElement(p, _q("ssv", "Boolean"), {"value": "true" if val else "false"})
+                elif key in b.integer_parameters:
                     ET.SubElement(p, _q("ssv", "Integer"), {"value": str(int(val))})
                 else:
                     ET.SubElement(p, _q("ssv", "Real"), {"value": repr(float(val))})
@@ -143,16 +160,19 @@ def export_ssp(system: System, path, *, name: str = "system", start_time: float 
         for a, z in zip(_scalar_names(blocks[sb], sp), _scalar_names(blocks[db], dp)):
             ET.SubElement(connections, _q("ssd", "Connection"),
                           {"startElement": sb, "startConnector": a, "endElement": db, "endConnector": z})
-    if units:
+    defined = sorted(u for u in units if unit_defs.get(u) is not None)
+    if defined:
+        # SSP wants each unit with its SI base-unit exponents: taken from the FMUs' own UnitDefinitions
         ue = ET.SubElement(root, _q("ssd", "Units"))
-        for u in sorted(units):
-            ET.SubElement(ue, _q("ssc", "Unit"), {"name": u})
+        for u in defined:
+            ET.SubElement(ET.SubElement(ue, _q("ssc", "Unit"), {"name": u}), _q("ssc", "BaseUnit"),
+                          _base_unit_attributes(unit_defs[u]))
     exp_attrs = {"startTime": repr(float(start_time))}
     if stop_time is not None:
         exp_attrs["stopTime"] = repr(float(stop_time))
     exp = ET.SubElement(root, _q("ssd", "DefaultExperiment"), exp_attrs)
     if step_size is not None:
-        ann = ET.SubElement(ET.SubElement(exp, _q("ssc", "Annotations")), _q("ssc", "Annotation"), {"type": _ANNOTATION})
+        ann = ET.SubElement(ET.SubElement(exp, _q("ssd", "Annotations")), _q("ssc", "Annotation"), {"type": _ANNOTATION})
         ET.SubElement(ann, "Experiment", {"stepSize": repr(float(step_size))})
     xml = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -192,48 +212,69 @@ def import_ssp(path, *, extract_to=None) -> tuple[System, SSPExperiment, Path]:
     with zf:
         if "SystemStructure.ssd" not in zf.namelist():
             raise ValueError(f"{str(path)!r} has no SystemStructure.ssd")
-        folder = Path(tempfile.mkdtemp(prefix="cosim_ssp_")) if extract_to is None else Path(extract_to)
+        created = extract_to is None
+        folder = Path(tempfile.mkdtemp(prefix="cosim_ssp_")) if created else Path(extract_to)
         folder.mkdir(parents=True, exist_ok=True)
-        root = ET.fromstring(zf.read("SystemStructure.ssd"))
-        sysel = root.find("ssd:System", NS)
-        if sysel is None:
-            raise ValueError(f"{str(path)!r}: SystemStructure.ssd has no ssd:System element")
-        blocks = []
-        for comp in sysel.findall("ssd:Elements/ssd:Component", NS):
-            cname, source = comp.get("name"), comp.get("source")
-            ctype = comp.get("type", "application/x-fmu-sharedlibrary")
-            if ctype != "application/x-fmu-sharedlibrary" or not source:
-                raise ValueError(f"{str(path)!r}: component {cname!r} has type {ctype!r}; only FMU components are supported")
-            if source not in zf.namelist():
-                raise ValueError(f"{str(path)!r}: component {cname!r} refers to {source!r}, which is not in the archive")
-            target = folder / source
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(zf.read(source))
-            params = {}
-            for p in comp.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
-                                  "ssv:ParameterSet/ssv:Parameters/ssv:Parameter", NS):
-                real, integer = p.find("ssv:Real", NS), p.find("ssv:Integer", NS)
-                if real is not None:
-                    params[p.get("name")] = float(real.get("value"))
-                elif integer is not None:
-                    params[p.get("name")] = int(integer.get("value"))
-                else:
-                    raise ValueError(f"{str(path)!r}: parameter {p.get('name')!r} of {cname!r} is not Real or Integer")
-            blocks.append(FMUBlock(target, cname, parameters=params))
-        system = System(blocks)
-        for c in sysel.findall("ssd:Connections/ssd:Connection", NS):
-            system.connect(f"{c.get('startElement')}.{c.get('startConnector')}",
-                           f"{c.get('endElement')}.{c.get('endConnector')}")
-        exp = root.find("ssd:DefaultExperiment", NS)
-        experiment = SSPExperiment()
-        if exp is not None:
-            step = None
-            for ann in exp.findall("ssc:Annotations/ssc:Annotation", NS):
-                if ann.get("type") == _ANNOTATION:
-                    e = ann.find("Experiment")
-                    if e is not None and e.get("stepSize"):
-                        step = float(e.get("stepSize"))
-            stop = exp.get("stopTime")
-            experiment = SSPExperiment(float(exp.get("startTime", 0.0)), None if stop is None else float(stop), step)
-    system.check()
+        try:
+            system, experiment = _read_ssd(path, zf, folder)
+        except BaseException:
+            if created:
+                shutil.rmtree(folder, ignore_errors=True)
+            raise
     return system, experiment, folder
+
+
+def _read_ssd(path: Path, zf: zipfile.ZipFile, folder: Path) -> tuple[System, SSPExperiment]:
+    root = ET.fromstring(zf.read("SystemStructure.ssd"))
+    sysel = root.find("ssd:System", NS)
+    if sysel is None:
+        raise ValueError(f"{str(path)!r}: SystemStructure.ssd has no ssd:System element")
+    blocks = []
+    for comp in sysel.findall("ssd:Elements/ssd:Component", NS):
+        cname, source = comp.get("name"), comp.get("source")
+        ctype = comp.get("type", "application/x-fmu-sharedlibrary")
+        if ctype != "application/x-fmu-sharedlibrary" or not source:
+            raise ValueError(f"{str(path)!r}: component {cname!r} has type {ctype!r}; only FMU components are supported")
+        if source not in zf.namelist():
+            raise ValueError(f"{str(path)!r}: component {cname!r} refers to {source!r}, which is not in the archive")
+        target = folder / source
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(zf.read(source))
+        params = {}
+        for binding in comp.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+            unsupported = [a for a in ("source", "prefix") if binding.get(a)]
+            if unsupported or binding.find("ssd:ParameterMapping", NS) is not None:
+                what = ", ".join(f"{a}={binding.get(a)!r}" for a in unsupported) or "a ParameterMapping"
+                raise ValueError(f"{str(path)!r}: component {cname!r} binds parameters through {what}; only inline "
+                                 "ssv:ParameterSet values are supported")
+        for p in comp.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
+                              "ssv:ParameterSet/ssv:Parameters/ssv:Parameter", NS):
+            real, integer, boolean = (p.find(f"ssv:{t}", NS) for t in ("Real", "Integer", "Boolean"))
+            if real is not None:
+                params[p.get("name")] = float(real.get("value"))
+            elif integer is not None:
+                params[p.get("name")] = int(integer.get("value"))
+            elif boolean is not None:
+                params[p.get("name")] = boolean.get("value") in ("true", "1")
+            else:
+                raise ValueError(f"{str(path)!r}: parameter {p.get('name')!r} of {cname!r} is not Real, Integer "
+                                 "or Boolean")
+        blocks.append(FMUBlock(target, cname, parameters=params))
+    system = System(blocks)
+    for c in sysel.findall("ssd:Connections/ssd:Connection", NS):
+        system.connect(f"{c.get('startElement')}.{c.get('startConnector')}",
+                       f"{c.get('endElement')}.{c.get('endConnector')}")
+    exp = root.find("ssd:DefaultExperiment", NS)
+    experiment = SSPExperiment()
+    if exp is not None:
+        step = None
+        for ann in exp.findall("ssd:Annotations/ssc:Annotation", NS):
+            if ann.get("type") == _ANNOTATION:
+                e = ann.find("Experiment")
+                if e is not None and e.get("stepSize"):
+                    step = float(e.get("stepSize"))
+        stop = exp.get("stopTime")
+        experiment = SSPExperiment(float(exp.get("startTime", 0.0)), None if stop is None else float(stop), step)
+    system.check()
+    return system, experiment
+

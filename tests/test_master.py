@@ -358,3 +358,28 @@ def test_a_block_without_rollback_says_so():
         blk.save()
     with pytest.raises(RollbackError, match="cannot roll back"):
         blk.restore()
+
+
+def test_an_input_and_an_output_of_the_same_name_are_no_loop():
+    src = PythonBlock("src", outfcn=lambda t, x, u, p: [t], outputs=["x"], feedthrough=False)
+    sat = PythonBlock("sat", outfcn=lambda t, x, u, p: [min(u[0], 0.5)], inputs=["x"], outputs=["x"])
+    s = System([src, sat], [("src.x", "sat.x")])
+    assert s.algebraic_loops() == []
+    np.testing.assert_array_equal(s.run(t_end=1.0, h=0.5)["sat.x"], [0.0, 0.5, 0.5])
+
+
+def test_a_block_feeding_its_own_feedthrough_input_sees_the_current_value():
+    """u1 -> y1 -> u2 -> y2 inside one block, no cycle: y2 = 10 y1 at every communication point."""
+    b = PythonBlock("b", outfcn=lambda t, x, u, p: [u[0] + 1.0, 10.0 * u[1]], inputs=["u1", "u2"],
+                    outputs=["y1", "y2"], feedthrough={"y1": ["u1"], "y2": ["u2"]})
+    src = PythonBlock("src", outfcn=lambda t, x, u, p: [t], outputs=["y"], feedthrough=False)
+    s = System([src, b], [("src.y", "b.u1"), ("b.y1", "b.u2")])
+    assert s.algebraic_loops() == []
+    for method in ("jacobi", "gauss-seidel"):
+        r = s.run(t_end=3.0, h=1.0, method=method)
+        np.testing.assert_array_equal(r["b.y1"], [1.0, 2.0, 3.0, 4.0])
+        np.testing.assert_array_equal(r["b.y2"], 10.0 * r["b.y1"])
+    # a real self-loop is still refused, with its signals named
+    loop = PythonBlock("c", outfcn=lambda t, x, u, p: [0.5 * u[0]], inputs=["u"], outputs=["y"])
+    with pytest.raises(AlgebraicLoopError, match=r"c\.(u|y).*c\.(u|y)"):
+        System([loop], [("c.y", "c.u")]).run(t_end=1.0, h=0.5)

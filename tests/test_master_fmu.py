@@ -145,3 +145,14 @@ def test_blocks_and_systems_close_as_context_managers(fmu_paths):
     with System([b2]) as sys_:
         b2.setup(0.0, 0.1, 1)
     assert b2._fmu is None and sys_.blocks == {"B": b2}
+
+
+def test_ports_and_parameters_keep_their_fmi_types():
+    """FMI 2 value references are unique per type only: a port may not group a non-Real variable."""
+    path = build_fmu(first_order(), 2, golden=False)
+    with pytest.raises(ValueError, match=r"port 'bad' groups non-Real variables \['solver \(Integer\)'\]"):
+        FMUBlock(path, "A", ports={"bad": ["solver"]})
+    blk = FMUBlock(path, "A", parameters={"solver": 2, "a": -1.0})
+    assert blk.integer_parameters == {"solver"} and blk.boolean_parameters == frozenset()
+    with pytest.raises(ValueError, match="parameter 'solver' is an integer, got 1.5"):
+        FMUBlock(path, "A", parameters={"solver": 1.5})

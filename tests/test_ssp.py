@@ -96,3 +96,43 @@ def test_import_validates_wiring_with_names(two_fmus, tmp_path):
         zf.writestr("resources/FirstOrder_fmi2.fmu", fmu)
     with pytest.raises(WiringError, match="block 'B' has no input 'w'"):
         import_ssp(tmp_path / "broken.ssp", extract_to=tmp_path / "y")
+
+
+def test_export_passes_the_ssp_schema_with_base_units(two_fmus):
+    """fmpy validates the SystemStructure.ssd against the SSP 1.0 schema; units carry their SI base units."""
+    from fmpy.ssp.ssd import read_ssd
+
+    _, ssp = two_fmus
+    read_ssd(str(ssp), validate=True)
+    with zipfile.ZipFile(ssp) as zf:
+        xml = zf.read("SystemStructure.ssd").decode()
+    assert '<ssc:Unit name="m"><ssc:BaseUnit m="1" /></ssc:Unit>' in xml
+    assert "<ssd:Annotations>" in xml
+
+
+def test_a_failed_import_leaves_no_folder_and_external_parameters_are_refused(two_fmus, tmp_path, monkeypatch):
+    import tempfile
+
+    _, ssp = two_fmus
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    with zipfile.ZipFile(ssp) as zf:
+        xml = zf.read("SystemStructure.ssd").decode()
+        fmus = {n: zf.read(n) for n in zf.namelist() if n.startswith("resources/")}
+
+    def write(name, text):
+        with zipfile.ZipFile(tmp_path / name, "w") as z:
+            z.writestr("SystemStructure.ssd", text)
+            for n, data in fmus.items():
+                z.writestr(n, data)
+        return tmp_path / name
+
+    bad = write("bad.ssp", xml.replace('endConnector="u"', 'endConnector="w"', 1))
+    with pytest.raises(WiringError, match="has no input 'w'"):
+        import_ssp(bad)
+    assert not list(tmp_path.glob("cosim_ssp_*"))
+    start = xml.index("<ssd:ParameterBinding>")
+    end = xml.index("</ssd:ParameterBinding>") + len("</ssd:ParameterBinding>")
+    external = write("ext.ssp", xml[:start] + '<ssd:ParameterBinding source="resources/p.ssv" />' + xml[end:])
+    with pytest.raises(ValueError, match=r"component 'A' binds parameters through source='resources/p.ssv'"):
+        import_ssp(external)
+    assert not list(tmp_path.glob("cosim_ssp_*"))
