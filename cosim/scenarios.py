@@ -393,13 +393,16 @@ def _plot_identification(ident, out, opts, h):
 
 
 # ---------------------------------------------------------------------------------------------
-CONTROLLERS = ("pd", "pd+computed-torque", "pd+narx")
+CONTROLLERS = ("pd", "pd+computed-torque", "pd+narx", "pd+narx-poses")
+#: ``pd+narx`` uses the paper's regressor (7) with past measured forces; ``pd+narx-poses`` the same
+#: network with pose lags only (n_Q = 0), a feedforward that depends on the reference alone.
+_NARX_CONTROLLERS = {"pd+narx": "", "pd+narx-poses": "_poses"}
 VARIANTS = ("nominal", "noise", "payload")
 
 
 def model_based_control(out=None, *, robot=None, t_end=None, fmi_version: int = 2, options: ControlOptions | None = None,
                         variants=VARIANTS, progress: bool = True) -> dict:
-    """Scenario c: PD + NARX-ONNX feedforward vs PD + exact inverse-dynamics feedforward vs PD alone.
+    """Scenario c: PD + NARX-ONNX feedforward (with and without force lags) vs PD + exact inverse dynamics vs PD.
 
     Steps per variant: (1) identify the NARX inverse model on-line on the *actual* plant
     (payload and sensor noise of the variant) along the training trajectory, export it to
@@ -461,12 +464,15 @@ def model_based_control(out=None, *, robot=None, t_end=None, fmi_version: int = 
         vdir = out / variant
         vdir.mkdir(exist_ok=True)
         iopts = opts.ident if noise_std is None else replace(opts.ident, learning_rate=opts.noise_learning_rate)
-        ident, _ = _identify(plant_path, train, gains, iopts, h=h, t_end=t_end, payload=payload,
-                             noise_std=noise_std, progress=progress)
-        summary["identification"][variant] = _identification_summary(ident, iopts, h)
-        model = ident.fitted_model()
-        model.save(vdir / "narx.json")
-        onnx_path = export_onnx(model, vdir / "model.onnx")
+        identified = {}
+        for ctrl, suffix in _NARX_CONTROLLERS.items():
+            io = iopts if not suffix else replace(iopts, output_lags=0)
+            ident, _ = _identify(plant_path, train, gains, io, h=h, t_end=t_end, payload=payload,
+                                 noise_std=noise_std, progress=progress)
+            summary["identification"][variant + suffix] = _identification_summary(ident, io, h)
+            model = ident.fitted_model()
+            model.save(vdir / f"narx{suffix}.json")
+            identified[ctrl] = (ident, export_onnx(model, vdir / f"model{suffix}.onnx"))
         summary["rms"][variant] = {}
         for ctrl in CONTROLLERS:
             noise = None if noise_std is None else _noise_block("sensor", noise_std[0], noise_std[1], n, h, seed=7)
@@ -476,12 +482,13 @@ def model_based_control(out=None, *, robot=None, t_end=None, fmi_version: int = 
                 inv = FMUBlock(id_path, "invdyn", ports=pgk6_ports("inverse_dynamics"),
                                parameters={"payload_mass": nominal})
                 ff = (inv, [("ref.pose", "pose"), ("ref.vel", "vel"), ("ref.acc", "acc")], "Qm")
-            elif ctrl == "pd+narx":
-                narx = NarxOnnxBlock(onnx_path, "narx", feedback=opts.feedback, u0=test.pose[0], y0=test.Qm[0],
+            elif ctrl in _NARX_CONTROLLERS:
+                ident_live, onnx_path = identified[ctrl]  # keeps identifying on-line during the tracking run
+                feedback = opts.feedback if ctrl == "pd+narx" else "free-run"  # no force lags to feed
+                narx = NarxOnnxBlock(onnx_path, "narx", feedback=feedback, u0=test.pose[0], y0=test.Qm[0],
                                      rate=opts.ident.rate)
-                conn = [("ref.pose", "u")] + ([("ctrl.Qm", "y_meas")] if opts.feedback == "measured" else [])
+                conn = [("ref.pose", "u")] + ([("ctrl.Qm", "y_meas")] if feedback == "measured" else [])
                 ff = (narx, conn, "y_hat")
-                ident_live = ident  # keeps identifying on-line during the tracking run
             sys_ = _closed_loop(plant, gains, ref_test, ff=ff, noise=noise, ident=ident_live)
             record = ["ref.pose", "ref.vel", "plant.pose", "plant.vel", "ctrl.Qm"]
             if ff is not None:
@@ -512,8 +519,12 @@ def model_based_control(out=None, *, robot=None, t_end=None, fmi_version: int = 
     lines += ["", "Variants: nominal plant; `noise`: white sensor noise on pose "
               f"({opts.noise_std:g} m/rad) and velocity ({opts.velocity_noise_std:g} m/s, rad/s); `payload`: "
               f"actual payload {nominal + opts.payload_extra:g} kg while the exact model keeps {nominal:g} kg.", "",
-              "On-line identification SNR_med (last pass): " + ", ".join(
-                  f"{v}: {summary['identification'][v]['snr_med_last_pass_db']:.1f} dB" for v in variants)]
+              "On-line identification SNR_med (last pass), with force lags / pose lags only: " + ", ".join(
+                  f"{v}: {summary['identification'][v]['snr_med_last_pass_db']:.1f} / "
+                  f"{summary['identification'][v + '_poses']['snr_med_last_pass_db']:.1f} dB" for v in variants),
+              "", "`pd+narx` feeds the network the past measured motor forces (the paper's eq. (7)); in closed loop "
+              "they contain the controller's own command, so its estimate is largely a delayed echo of the applied "
+              "force. `pd+narx-poses` uses pose lags only (n_Q = 0): a feedforward of the reference alone."]
     _write_md(out / "summary.md", "Scenario c: model-based control", lines)
     return summary
 

@@ -46,7 +46,8 @@ def test_payload_mismatch_degrades_model_free_and_exact_model_tracking(control_s
 def test_control_scenario_writes_its_files(control_summary):
     out, s = control_summary
     for name in ("summary.json", "summary.md", "tracking_error.png", "nominal/model.onnx", "nominal/narx.json",
-                 "nominal/pd.csv", "payload/pd_narx.csv", "payload/pd_computed-torque.csv"):
+                 "nominal/pd.csv", "payload/pd_narx.csv", "payload/pd_computed-torque.csv",
+                 "nominal/model_poses.onnx", "payload/pd_narx-poses.csv"):
         assert (out / name).is_file(), name
     md = (out / "summary.md").read_text()
     assert "| nominal |" in md and "| payload |" in md
@@ -103,3 +104,6 @@ def test_narx_identified_on_the_heavier_plant_beats_the_exact_model_with_the_wro
     # position tracking: the on-line identified model has seen the 5 kg payload, the exact model assumes 2 kg
     assert pay["pd+narx"]["position_m"] < pay["pd+computed-torque"]["position_m"]
     assert pay["pd+narx"]["position_m"] < pay["pd"]["position_m"]
+    # the force-free network (pose lags only) is a feedforward of the reference alone, and it learnt the payload too
+    assert pay["pd+narx-poses"]["position_m"] < pay["pd+computed-torque"]["position_m"]
+    assert pay["pd+narx-poses"]["position_m"] < pay["pd"]["position_m"]
