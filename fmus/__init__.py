@@ -31,10 +31,13 @@ Example: a damped pendulum (the same path serves ``PAM2_Plant`` and ``NARX_<name
 Every FMU offers Co-Simulation and Model Exchange (discrete-time models: Co-Simulation only),
 FMU state get/set/serialize, directional derivatives from CasADi forward mode and a doStep solver
 chosen by the tunable parameters ``solver`` (1 = RK4 with ``n_substeps``, 2 = Dormand-Prince 5(4)
-with ``rel_tol``, ``abs_tol``, ``max_steps``; fmi2Discard / FMI 3 early return when the tolerance
-cannot be met). NaN/inf inputs, values outside ``[min, max]``, invalid states (a failed validity
-margin) and calls in the wrong state return an error status with a log message naming the
-variable and the value.
+with ``rel_tol``, ``abs_tol``, ``max_steps``; fmi2Discard / fmi3Discard at lastSuccessfulTime when the
+tolerance cannot be met, never an FMI 3 early return). NaN/inf inputs, values outside ``[min, max]``,
+invalid states (a failed validity margin), calls in the wrong state, NULL arrays and corrupt or foreign
+FMU states return an error status with a log message naming the variable and the value; in Model
+Exchange Event / Continuous-Time Mode a state outside the valid domain is a Discard (the importer's
+integrator retries), and SetFMUstate is accepted after an Error (rollback). FreeInstance frees the FMU
+states the importer did not free.
 
 The 6-PGK FMUs (:mod:`fmus.pgk6`)::
 

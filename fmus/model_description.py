@@ -63,7 +63,7 @@ def model_description_xml(model: FmuModel, fmi_version: int, token: str) -> str:
         lines.append(f"<fmiModelDescription{_attrs(fmiVersion='3.0', modelName=model.name, instantiationToken=token, description=model.description, generationTool=GENERATION_TOOL, variableNamingConvention='flat')}>")
         if model.has_model_exchange:
             lines.append(f"  <ModelExchange{_attrs(modelIdentifier=ident, **caps3)}/>")
-        lines.append(f"  <CoSimulation{_attrs(modelIdentifier=ident, canHandleVariableCommunicationStepSize='true', mightReturnEarlyFromDoStep='true', **caps3)}/>")
+        lines.append(f"  <CoSimulation{_attrs(modelIdentifier=ident, canHandleVariableCommunicationStepSize='true', mightReturnEarlyFromDoStep='false', **caps3)}/>")
     if table.units:
         lines.append("  <UnitDefinitions>")
         for unit in table.units:

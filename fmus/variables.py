@@ -203,8 +203,8 @@ class VariableTable:
             block("double", "REAL_MAX", [num(v.max, "HUGE_VAL") for v in reals]),
             block("char *const", "INT_NAMES", [_c_string(v.name) for v in ints]),
             block("int", "INT_START", [str(int(v.start)) for v in ints]),
-            block("int", "INT_MIN", [str(int(v.min)) for v in ints]),
-            block("int", "INT_MAX", [str(int(v.max)) for v in ints]),
+            block("int", "INT_LO", [str(int(v.min)) for v in ints]),
+            block("int", "INT_HI", [str(int(v.max)) for v in ints]),
         ]
         return "".join(out)
 

@@ -177,17 +177,21 @@ def test_dopri5_that_cannot_meet_its_tolerance_discards_with_a_reason(version):
         np.testing.assert_allclose(get_real(fmu, md, vrs(md, ["phi", "omega"])), ref, atol=1e-9)
 
 
-def test_fmi3_dopri5_returns_early_when_the_importer_allows_it():
+def test_fmi3_dopri5_discards_without_early_return_even_when_the_importer_allows_it():
+    # mightReturnEarlyFromDoStep = false: early return is for events only; a solver failure is a Discard
+    # at lastSuccessfulTime (a master retrying from an early-return time could loop forever)
     with instance(built("Pendulum", 3), earlyReturnAllowed=True) as (fmu, md, log):
         def setup(f):
             set_int(f, md, vrs(md, ["solver", "max_steps"]), [2, 20])
             set_real(f, md, vrs(md, ["rel_tol", "abs_tol"]), [1e-14, 1e-300])
         init(fmu, md, setup=setup)
-        event, terminate, early, t_ok = fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.5)
-        assert early and not terminate and 0.0 < t_ok < 0.5
-        assert get_real(fmu, md, [0])[0] == t_ok
+        with pytest.raises(FMICallException) as err:
+            fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.5)
+        assert err.value.status == 2
+        t_ok = get_real(fmu, md, [0])[0]
+        assert 0.0 < t_ok < 0.5
         assert "DOPRI5 cannot meet" in log.text()
-        # the master continues from the early-return time with a smaller step
+        # the master continues from lastSuccessfulTime with a larger step budget
         set_int(fmu, md, vrs(md, ["max_steps"]), [100000])
         event, terminate, early, t_end = fmu.doStep(currentCommunicationPoint=t_ok, communicationStepSize=0.5 - t_ok)
         assert not early and t_end == pytest.approx(0.5)

@@ -169,6 +169,8 @@ _DRIVER = textwrap.dedent(r"""
             free(bytes);
             fmi2FreeFMUstate(c, &s);
             fmi2FreeFMUstate(c, &s2);
+            fmi2FMUstate kept = NULL;                                /* never freed by this master: */
+            bad |= fmi2GetFMUstate(c, &kept) != fmi2OK;              /* FreeInstance must release it */
             double nan = 0.0 / 0.0;
             bad |= fmi2SetReal(c, &vr_in, 1, &nan) != fmi2Error;     /* must be refused and logged */
             bad |= fmi2DoStep(c, 0.0, 1e-3, fmi2True) != fmi2Error;  /* Error state */
@@ -237,6 +239,8 @@ _DRIVER3 = textwrap.dedent(r"""
             free(bytes);
             fmi3FreeFMUState(c, &s);
             fmi3FreeFMUState(c, &s2);
+            fmi3FMUState kept = NULL;                                /* never freed by this master: */
+            bad |= fmi3GetFMUState(c, &kept) != fmi3OK;              /* FreeInstance must release it */
             double nan = 0.0 / 0.0;
             bad |= fmi3SetFloat64(c, &vr_in, 1, &nan, 1) != fmi3Error;
             bad |= fmi3DoStep(c, 0.0, 1e-3, fmi3True, &ev, &term, &early, &t_ok) != fmi3Error;

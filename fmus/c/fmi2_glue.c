@@ -78,6 +78,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 
 void fmi2FreeInstance(fmi2Component c)
 {
+    if (c != NULL) {
+        core_free_all_states(CORE(c)); /* FMU states the importer did not free */
+    }
     free(c);
 }
 
@@ -287,10 +290,7 @@ fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStat
     }
     *enterEventMode = fmi2False;
     *terminateSimulation = fmi2False;
-    if (check_valid(core, core->s.r + VR_X) != ST_OK) {
-        return fmi2Error;
-    }
-    return fmi2OK;
+    return (fmi2Status)check_valid(core, core->s.r + VR_X); /* Discard for a state outside the domain */
 }
 
 fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time)
@@ -366,11 +366,22 @@ fmi2Status fmi2CancelStep(fmi2Component c)
     return (fmi2Status)core_error(CORE(c), "fmi2CancelStep: doStep never returns fmi2Pending");
 }
 
+/* Status queries: a NULL pointer is an Error; a kind this FMU does not provide is a Discard that leaves
+ * the instance's state unchanged (FMI 2.0 section 4.2.3). */
+static fmi2Status status_kind_unavailable(fmi2Component c, const char *call, fmi2StatusKind s)
+{
+    core_log(CORE(c), ST_DISCARD, CAT_DISCARD, "%s: status kind %d is not available", call, (int)s);
+    return fmi2Discard;
+}
+
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
 {
     CHECK_INSTANCE(c);
-    if (value == NULL || s != fmi2DoStepStatus) {
-        return (fmi2Status)core_error(CORE(c), "fmi2GetStatus: status kind %d is not available", (int)s);
+    if (value == NULL) {
+        return (fmi2Status)core_error(CORE(c), "fmi2GetStatus: NULL value pointer");
+    }
+    if (s != fmi2DoStepStatus) {
+        return status_kind_unavailable(c, "fmi2GetStatus", s);
     }
     *value = fmi2OK;
     return fmi2OK;
@@ -379,8 +390,11 @@ fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *va
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
 {
     CHECK_INSTANCE(c);
-    if (value == NULL || s != fmi2LastSuccessfulTime) {
-        return (fmi2Status)core_error(CORE(c), "fmi2GetRealStatus: status kind %d is not available", (int)s);
+    if (value == NULL) {
+        return (fmi2Status)core_error(CORE(c), "fmi2GetRealStatus: NULL value pointer");
+    }
+    if (s != fmi2LastSuccessfulTime) {
+        return status_kind_unavailable(c, "fmi2GetRealStatus", s);
     }
     *value = CORE(c)->s.last_successful_time;
     return fmi2OK;
@@ -389,15 +403,20 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
 {
     CHECK_INSTANCE(c);
-    (void)value;
-    return (fmi2Status)core_error(CORE(c), "fmi2GetIntegerStatus: status kind %d is not available", (int)s);
+    if (value == NULL) {
+        return (fmi2Status)core_error(CORE(c), "fmi2GetIntegerStatus: NULL value pointer");
+    }
+    return status_kind_unavailable(c, "fmi2GetIntegerStatus", s);
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
 {
     CHECK_INSTANCE(c);
-    if (value == NULL || s != fmi2Terminated) {
-        return (fmi2Status)core_error(CORE(c), "fmi2GetBooleanStatus: status kind %d is not available", (int)s);
+    if (value == NULL) {
+        return (fmi2Status)core_error(CORE(c), "fmi2GetBooleanStatus: NULL value pointer");
+    }
+    if (s != fmi2Terminated) {
+        return status_kind_unavailable(c, "fmi2GetBooleanStatus", s);
     }
     *value = fmi2False;
     return fmi2OK;
@@ -406,6 +425,8 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
 {
     CHECK_INSTANCE(c);
-    (void)value;
-    return (fmi2Status)core_error(CORE(c), "fmi2GetStringStatus: status kind %d is not available", (int)s);
+    if (value == NULL) {
+        return (fmi2Status)core_error(CORE(c), "fmi2GetStringStatus: NULL value pointer");
+    }
+    return status_kind_unavailable(c, "fmi2GetStringStatus", s);
 }

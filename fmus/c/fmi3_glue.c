@@ -134,7 +134,13 @@ fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3Stri
     return NULL;
 }
 
-void fmi3FreeInstance(fmi3Instance instance) { free(instance); }
+void fmi3FreeInstance(fmi3Instance instance)
+{
+    if (instance != NULL) {
+        core_free_all_states(CORE(instance)); /* FMU states the importer did not free */
+    }
+    free(instance);
+}
 
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance,
                                        fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime)
@@ -544,10 +550,7 @@ fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetF
     }
     *enterEventMode = fmi3False;
     *terminateSimulation = fmi3False;
-    if (check_valid(core, core->s.r + VR_X) != ST_OK) {
-        return fmi3Error;
-    }
-    return fmi3OK;
+    return (fmi3Status)check_valid(core, core->s.r + VR_X); /* Discard for a state outside the domain */
 }
 
 fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time)
@@ -643,13 +646,10 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     if (eventHandlingNeeded) *eventHandlingNeeded = fmi3False;
     if (terminateSimulation) *terminateSimulation = fmi3False;
     if (lastSuccessfulTime) *lastSuccessfulTime = core->s.last_successful_time;
+    /* Early return is reserved for events (mightReturnEarlyFromDoStep = false): a solver that cannot meet
+     * its tolerance returns fmi3Discard at lastSuccessfulTime, with the reason logged by the core, so that
+     * a master rolls back or reduces its step instead of retrying from lastSuccessfulTime forever. */
     if (earlyReturn) *earlyReturn = fmi3False;
-    /* The solver stopped short of its tolerance: an early return at lastSuccessfulTime when the
-     * importer allows it, otherwise fmi3Discard. Either way the reason is logged by the core. */
-    if (status == ST_DISCARD && ((Fmi3Instance *)instance)->early_return_allowed) {
-        if (earlyReturn) *earlyReturn = fmi3True;
-        return fmi3OK;
-    }
     return (fmi3Status)status;
 }
 

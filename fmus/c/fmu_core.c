@@ -7,6 +7,7 @@
  *   mdl_v  (x, u, p) -> margin          validity margins, the model is valid iff every margin >= 0
  *   mdl_jvp(x, u, p, sx, su, sp) -> (sxdot, sy)   forward-mode directional derivatives
  */
+#include <limits.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -24,6 +25,13 @@ static const char *const CATEGORY_NAMES[N_CATEGORIES] = {
 static const char *const MODE_NAMES[] = {
     "Instantiated", "Initialization Mode", "Step Mode", "Event Mode",
     "Continuous-Time Mode", "Terminated", "Error"};
+#define N_MODES ((int)(sizeof MODE_NAMES / sizeof MODE_NAMES[0]))
+
+/* The name of a mode, safe for any integer (a corrupt state must never index out of bounds). */
+static const char *mode_name(int mode)
+{
+    return mode >= 0 && mode < N_MODES ? MODE_NAMES[mode] : "an invalid mode";
+}
 
 /* ------------------------------------------------------------------------ */
 /* logging                                                                  */
@@ -73,6 +81,9 @@ static Status core_set_debug_logging(Instance *c, int on, size_t n, const char *
         }
         return ST_OK;
     }
+    if (categories == NULL) {
+        return core_error(c, "SetDebugLogging: NULL categories array with nCategories = %zu", n);
+    }
     for (j = 0; j < n; j++) {
         int found = 0;
         for (k = 0; k < N_CATEGORIES; k++) {
@@ -95,13 +106,13 @@ static Status core_set_debug_logging(Instance *c, int on, size_t n, const char *
 /* A call in the wrong state: error status, logged with the call and the state. */
 static int core_mode_ok(Instance *c, unsigned allowed, const char *call)
 {
-    if (BIT(c->s.mode) & allowed) {
+    if (c->s.mode >= 0 && c->s.mode < N_MODES && (BIT(c->s.mode) & allowed)) {
         if (c->logging_on && c->category_on[CAT_CALLS]) {
             core_log(c, ST_OK, CAT_CALLS, "%s", call);
         }
         return 1;
     }
-    core_log(c, ST_ERROR, CAT_ERROR, "%s must not be called in %s", call, MODE_NAMES[c->s.mode]);
+    core_log(c, ST_ERROR, CAT_ERROR, "%s must not be called in %s", call, mode_name(c->s.mode));
     c->s.mode = MODE_ERROR;
     return 0;
 }
@@ -148,6 +159,13 @@ static Status check_valid(Instance *c, const double *x)
                 used += (size_t)snprintf(values + used, sizeof values - used, "%s%s = %.17g",
                                          d ? ", " : "", REAL_NAMES[vr], value);
             }
+            if (!c->is_cosimulation && (c->s.mode == MODE_EVENT || c->s.mode == MODE_CONTINUOUS)) {
+                /* A trial state of the importer's integrator (FMI 2.0 section 2.1.3): Discard, so that it
+                 * can retry with a smaller step; the instance stays usable. */
+                core_log(c, ST_DISCARD, CAT_DISCARD, "%s: %s = %.6g < 0 (outside the valid domain) at %s",
+                         VALID_MESSAGE, VALID_LABELS[j], c->margin[j], values);
+                return ST_DISCARD;
+            }
             return core_error(c, "%s: %s = %.6g < 0 (outside the valid domain) at %s", VALID_MESSAGE,
                               VALID_LABELS[j], c->margin[j], values);
         }
@@ -185,11 +203,13 @@ static Status update_derivatives(Instance *c)
 {
 #if NX > 0 && !IS_DISCRETE
     int bad;
+    Status valid;
     if (c->s.derivatives_valid) {
         return ST_OK;
     }
-    if (check_valid(c, X_OF(c)) != ST_OK) {
-        return ST_ERROR;
+    valid = check_valid(c, X_OF(c));
+    if (valid != ST_OK) {
+        return valid;
     }
     bad = eval_f(c, X_OF(c), c->s.r + VR_DX);
     if (bad != 0) {
@@ -208,11 +228,13 @@ static Status update_outputs(Instance *c)
 {
 #if NY > 0
     int j;
+    Status valid;
     if (c->s.outputs_valid) {
         return ST_OK;
     }
-    if (check_valid(c, X_OF(c)) != ST_OK) {
-        return ST_ERROR;
+    valid = check_valid(c, X_OF(c));
+    if (valid != ST_OK) {
+        return valid;
     }
     c->arg[0] = X_OF(c);
     c->arg[1] = U_OF(c);
@@ -306,6 +328,16 @@ static Status core_terminate(Instance *c)
                       "Terminate")) {
         return ST_ERROR;
     }
+    if (c->s.mode != MODE_ERROR) {
+        /* Outputs and derivatives read after Terminate must belong to the final state. */
+        if (update_outputs(c) != ST_OK || update_derivatives(c) != ST_OK) {
+            /* e.g. the last trial state of a Model Exchange integrator was outside the valid domain */
+            c->s.mode = MODE_TERMINATED;
+            core_log(c, ST_WARNING, CAT_WARNING, "Terminate: the outputs and derivatives keep their last values "
+                     "(they cannot be evaluated at the final state)");
+            return ST_WARNING;
+        }
+    }
     c->s.mode = MODE_TERMINATED;
     return ST_OK;
 }
@@ -366,7 +398,7 @@ static Status core_set_real(Instance *c, const unsigned int vr[], size_t n, cons
         kind = REAL_KIND[v];
         if (!real_settable(c, kind)) {
             return core_error(c, "variable %s (%s) cannot be set in %s", REAL_NAMES[v], kind_name(kind),
-                              MODE_NAMES[c->s.mode]);
+                              mode_name(c->s.mode));
         }
         if (!isfinite(value[j])) {
             return core_error(c, "variable %s = %g is not finite", REAL_NAMES[v], value[j]);
@@ -400,11 +432,15 @@ static Status core_get_real(Instance *c, const unsigned int vr[], size_t n, doub
     }
     /* In Error and Terminated the last values are returned for diagnosis, without re-evaluation. */
     if (c->s.mode != MODE_ERROR && c->s.mode != MODE_TERMINATED && c->s.mode != MODE_INSTANTIATED) {
-        if (need_y && update_outputs(c) != ST_OK) {
-            return ST_ERROR;
+        Status status = ST_OK;
+        if (need_y) {
+            status = update_outputs(c);
         }
-        if (need_dx && update_derivatives(c) != ST_OK) {
-            return ST_ERROR;
+        if (status == ST_OK && need_dx) {
+            status = update_derivatives(c);
+        }
+        if (status != ST_OK) {
+            return status;
         }
     }
     for (j = 0; j < n; j++) {
@@ -430,11 +466,11 @@ static Status core_set_int(Instance *c, const unsigned int vr[], size_t n, const
         v -= VR_INT0;
         if (!real_settable(c, KIND_TUNABLE)) {
             return core_error(c, "variable %s (tunable parameter) cannot be set in %s", INT_NAMES[v],
-                              MODE_NAMES[c->s.mode]);
+                              mode_name(c->s.mode));
         }
-        if (value[j] < INT_MIN[v] || value[j] > INT_MAX[v]) {
+        if (value[j] < INT_LO[v] || value[j] > INT_HI[v]) {
             return core_error(c, "variable %s = %d is outside its range [%d, %d]", INT_NAMES[v], value[j],
-                              INT_MIN[v], INT_MAX[v]);
+                              INT_LO[v], INT_HI[v]);
         }
         c->s.i[v] = value[j];
     }
@@ -529,11 +565,12 @@ static Status dopri5(Instance *c, double t0, double H)
             reason = "the step budget max_steps was exhausted";
             break;
         }
-        if (h >= t_end - t) {
+        if (h >= (t_end - t) - h_min) {
+            /* the final step: clipped to t_end, however small (t_end - t may lie below h_min) */
             h = t_end - t;
             last = 1;
         }
-        if (h < h_min) {
+        if (!last && h < h_min) {
             reason = "the step size fell below the minimum resolvable step";
             break;
         }
@@ -678,6 +715,9 @@ static Status core_set_states(Instance *c, const double x[], size_t n)
     if (n != (size_t)NX) {
         return core_error(c, "SetContinuousStates: nx = %zu, expected %d", n, NX);
     }
+    if (n > 0 && x == NULL) {
+        return core_error(c, "SetContinuousStates: NULL states array with nx = %zu", n);
+    }
     for (j = 0; j < n; j++) {
         if (!isfinite(x[j])) {
             return core_error(c, "SetContinuousStates: state %s = %g is not finite", REAL_NAMES[VR_X + j], x[j]);
@@ -693,6 +733,9 @@ static Status core_get_states(Instance *c, double x[], size_t n)
     size_t j;
     if (n != (size_t)NX) {
         return core_error(c, "GetContinuousStates: nx = %zu, expected %d", n, NX);
+    }
+    if (n > 0 && x == NULL) {
+        return core_error(c, "GetContinuousStates: NULL array with nx = %zu", n);
     }
     for (j = 0; j < n; j++) x[j] = c->s.r[VR_X + j];
     return ST_OK;
@@ -711,8 +754,14 @@ static Status core_get_derivatives(Instance *c, double dx[], size_t n)
     if (n != (size_t)NX) {
         return core_error(c, "GetDerivatives: nx = %zu, expected %d", n, NX);
     }
-    if (update_derivatives(c) != ST_OK) {
-        return ST_ERROR;
+    if (n > 0 && dx == NULL) {
+        return core_error(c, "GetDerivatives: NULL array with nx = %zu", n);
+    }
+    {
+        Status status = update_derivatives(c);
+        if (status != ST_OK) {
+            return status;
+        }
     }
     for (j = 0; j < n; j++) dx[j] = c->s.r[VR_DX + j];
     return ST_OK;
@@ -723,6 +772,9 @@ static Status core_get_nominals(Instance *c, double nominal[], size_t n)
     size_t j;
     if (n != (size_t)NX) {
         return core_error(c, "GetNominalsOfContinuousStates: nx = %zu, expected %d", n, NX);
+    }
+    if (n > 0 && nominal == NULL) {
+        return core_error(c, "GetNominalsOfContinuousStates: NULL array with nx = %zu", n);
     }
     for (j = 0; j < n; j++) nominal[j] = 1.0;
     return ST_OK;
@@ -737,10 +789,22 @@ static Status core_directional(Instance *c, const unsigned int unknowns[], size_
                                double sensitivity[])
 {
     size_t j;
+    int m;
     if (!core_mode_ok(c, BIT(MODE_INIT) | BIT(MODE_STEP) | BIT(MODE_EVENT) | BIT(MODE_CONTINUOUS) |
                              BIT(MODE_TERMINATED),
                       "GetDirectionalDerivative")) {
         return ST_ERROR;
+    }
+    if ((n_known > 0 && (knowns == NULL || seed == NULL)) || (n_unknown > 0 && (unknowns == NULL || sensitivity == NULL))) {
+        return core_error(c, "GetDirectionalDerivative: NULL array with nUnknown = %zu, nKnown = %zu", n_unknown,
+                          n_known);
+    }
+    {
+        /* the derivatives of a model outside its valid domain are meaningless */
+        Status valid = check_valid(c, X_OF(c));
+        if (valid != ST_OK) {
+            return valid;
+        }
     }
     memset(c->seed_x, 0, sizeof c->seed_x);
     memset(c->seed_u, 0, sizeof c->seed_u);
@@ -769,6 +833,18 @@ static Status core_directional(Instance *c, const unsigned int unknowns[], size_
     if (mdl_jvp(c->arg, c->res, c->iw, c->w, 0) != 0) {
         return core_error(c, "evaluation of the directional derivative failed");
     }
+    for (m = 0; m < NX && !IS_DISCRETE; m++) {
+        if (!isfinite(c->sens_dx[m])) {
+            return core_error(c, "GetDirectionalDerivative: the sensitivity of %s is not finite (%g)",
+                              REAL_NAMES[VR_DX + m], c->sens_dx[m]);
+        }
+    }
+    for (m = 0; m < NY; m++) {
+        if (!isfinite(c->sens_y[m])) {
+            return core_error(c, "GetDirectionalDerivative: the sensitivity of %s is not finite (%g)",
+                              REAL_NAMES[VR_Y + m], c->sens_y[m]);
+        }
+    }
     for (j = 0; j < n_unknown; j++) {
         unsigned int v = unknowns[j];
         if (v >= VR_DX && v < (unsigned int)(VR_DX + NX) && !IS_DISCRETE) {
@@ -795,6 +871,92 @@ typedef struct {
     unsigned long long size;
 } StateHeader;
 
+/* Is `state` one of the FMU states allocated by this instance (and not yet freed)? */
+static StateNode **find_state(Instance *c, const void *state)
+{
+    StateNode **link;
+    for (link = &c->states; *link != NULL; link = &(*link)->next) {
+        if ((const void *)*link == state) {
+            return link;
+        }
+    }
+    return NULL;
+}
+
+/* A new FMU state in the instance's list, or the existing one `*state` (which must be this instance's). */
+static Snapshot *state_slot(Instance *c, void **state, const char *call)
+{
+    StateNode *node;
+    if (*state != NULL) {
+        if (find_state(c, *state) == NULL) {
+            core_error(c, "%s: the FMU state %p was not allocated by this instance", call, *state);
+            return NULL;
+        }
+        return &((StateNode *)*state)->s;
+    }
+    node = (StateNode *)calloc(1, sizeof *node);
+    if (node == NULL) {
+        core_error(c, "%s: out of memory", call);
+        return NULL;
+    }
+    node->next = c->states;
+    c->states = node;
+    *state = node;
+    return &node->s;
+}
+
+/* Every field of a snapshot is checked before it can reach the instance: a corrupt or foreign state must
+ * be refused, never index a table or drive a solver. Returns 0 (and logs the field) when invalid. */
+static int snapshot_ok(Instance *c, const Snapshot *s, const char *call)
+{
+    int j;
+    const char *kind = c->is_cosimulation ? "Co-Simulation" : "Model Exchange";
+    unsigned allowed = BIT(MODE_INSTANTIATED) | BIT(MODE_INIT) | BIT(MODE_TERMINATED) |
+                       (c->is_cosimulation ? BIT(MODE_STEP) : (BIT(MODE_EVENT) | BIT(MODE_CONTINUOUS)));
+    if (s->mode < 0 || s->mode >= N_MODES) {
+        core_error(c, "%s: mode = %d is not a mode (0..%d)", call, s->mode, N_MODES - 1);
+        return 0;
+    }
+    if (!(BIT(s->mode) & allowed)) {
+        core_error(c, "%s: mode = %d (%s) is not a %s mode of a saved state", call, s->mode, MODE_NAMES[s->mode],
+                   kind);
+        return 0;
+    }
+    if ((s->outputs_valid != 0 && s->outputs_valid != 1) || (s->derivatives_valid != 0 && s->derivatives_valid != 1) ||
+        (s->validity_checked != 0 && s->validity_checked != 1)) {
+        core_error(c, "%s: outputs_valid = %d, derivatives_valid = %d, validity_checked = %d must be 0 or 1", call,
+                   s->outputs_valid, s->derivatives_valid, s->validity_checked);
+        return 0;
+    }
+    for (j = 0; j < N_REAL; j++) {
+        if (!isfinite(s->r[j])) {
+            core_error(c, "%s: variable %s = %g is not finite", call, REAL_NAMES[j], s->r[j]);
+            return 0;
+        }
+    }
+    for (j = 0; j < N_INT; j++) {
+        if (s->i[j] < INT_LO[j] || s->i[j] > INT_HI[j]) {
+            core_error(c, "%s: variable %s = %d is outside its range [%d, %d]", call, INT_NAMES[j], s->i[j],
+                       INT_LO[j], INT_HI[j]);
+            return 0;
+        }
+    }
+    if (!isfinite(s->start_time) || !isfinite(s->last_successful_time)) {
+        core_error(c, "%s: start_time = %g, last_successful_time = %g must be finite", call, s->start_time,
+                   s->last_successful_time);
+        return 0;
+    }
+    if (!isfinite(s->h_next) || s->h_next < 0.0) {
+        core_error(c, "%s: h_next = %g must be finite and >= 0", call, s->h_next);
+        return 0;
+    }
+    if (s->sample_index < 0) {
+        core_error(c, "%s: sample_index = %lld must be >= 0", call, s->sample_index);
+        return 0;
+    }
+    return 1;
+}
+
 static Status core_get_state(Instance *c, void **state)
 {
     Snapshot *snap;
@@ -804,35 +966,61 @@ static Status core_get_state(Instance *c, void **state)
     if (!core_mode_ok(c, ANY_MODE & ~BIT(MODE_ERROR), "GetFMUState")) {
         return ST_ERROR;
     }
-    snap = (Snapshot *)(*state != NULL ? *state : malloc(sizeof(Snapshot)));
+    snap = state_slot(c, state, "GetFMUState");
     if (snap == NULL) {
-        return core_error(c, "GetFMUState: out of memory");
+        return ST_ERROR;
     }
     memcpy(snap, &c->s, sizeof *snap);
-    *state = snap;
     return ST_OK;
 }
 
 static Status core_set_state(Instance *c, const void *state)
 {
+    const Snapshot *snap;
     if (state == NULL) {
         return core_error(c, "SetFMUState: NULL state");
     }
-    if (!core_mode_ok(c, ANY_MODE & ~BIT(MODE_ERROR), "SetFMUState")) {
+    /* Allowed in Error too (FMI 2.0 and 3.0): a master rolls back after a failed step. */
+    if (c->logging_on && c->category_on[CAT_CALLS]) {
+        core_log(c, ST_OK, CAT_CALLS, "SetFMUState");
+    }
+    if (find_state(c, state) == NULL) {
+        return core_error(c, "SetFMUState: the FMU state %p was not allocated by this instance", state);
+    }
+    snap = &((const StateNode *)state)->s;
+    if (!snapshot_ok(c, snap, "SetFMUState")) {
         return ST_ERROR;
     }
-    memcpy(&c->s, state, sizeof c->s);
+    memcpy(&c->s, snap, sizeof c->s);
+    invalidate(c); /* nothing computed before the restore (a failed step, a partial SetReal) survives it */
     return ST_OK;
 }
 
 static Status core_free_state(Instance *c, void **state)
 {
-    (void)c;
-    if (state != NULL) {
-        free(*state);
-        *state = NULL;
+    StateNode **link, *node;
+    if (state == NULL || *state == NULL) {
+        return ST_OK;
     }
+    link = find_state(c, *state);
+    if (link == NULL) {
+        return core_error(c, "FreeFMUState: the FMU state %p was not allocated by this instance", *state);
+    }
+    node = *link;
+    *link = node->next;
+    free(node);
+    *state = NULL;
     return ST_OK;
+}
+
+/* FreeInstance: release every FMU state the importer did not free. */
+static void core_free_all_states(Instance *c)
+{
+    while (c->states != NULL) {
+        StateNode *node = c->states;
+        c->states = node->next;
+        free(node);
+    }
 }
 
 static size_t core_serialized_size(void)
@@ -846,18 +1034,23 @@ static Status core_serialize(Instance *c, const void *state, unsigned char *byte
     if (state == NULL || bytes == NULL || size != core_serialized_size()) {
         return core_error(c, "SerializeFMUState: size = %zu, expected %zu", size, core_serialized_size());
     }
+    if (find_state(c, state) == NULL) {
+        return core_error(c, "SerializeFMUState: the FMU state %p was not allocated by this instance", state);
+    }
     memset(&header, 0, sizeof header);
     memcpy(header.magic, "FMUSTAT", 8);
     snprintf(header.token, sizeof header.token, "%s", INSTANTIATION_TOKEN);
     header.size = sizeof(Snapshot);
     memcpy(bytes, &header, sizeof header);
-    memcpy(bytes + sizeof header, state, sizeof(Snapshot));
+    memcpy(bytes + sizeof header, &((const StateNode *)state)->s, sizeof(Snapshot));
     return ST_OK;
 }
 
 static Status core_deserialize(Instance *c, const unsigned char *bytes, size_t size, void **state)
 {
     StateHeader header;
+    Snapshot snap;
+    Snapshot *slot;
     char token[64];
     if (bytes == NULL || state == NULL || size != core_serialized_size()) {
         return core_error(c, "DeSerializeFMUState: size = %zu, expected %zu", size, core_serialized_size());
@@ -869,12 +1062,15 @@ static Status core_deserialize(Instance *c, const unsigned char *bytes, size_t s
         return core_error(c, "DeSerializeFMUState: the bytes are not a state of this FMU (token %s)",
                           INSTANTIATION_TOKEN);
     }
-    if (*state == NULL) {
-        *state = malloc(sizeof(Snapshot));
-        if (*state == NULL) {
-            return core_error(c, "DeSerializeFMUState: out of memory");
-        }
+    /* into a temporary first: only a fully validated snapshot becomes an FMU state */
+    memcpy(&snap, bytes + sizeof header, sizeof snap);
+    if (!snapshot_ok(c, &snap, "DeSerializeFMUState")) {
+        return ST_ERROR;
     }
-    memcpy(*state, bytes + sizeof header, sizeof(Snapshot));
+    slot = state_slot(c, state, "DeSerializeFMUState");
+    if (slot == NULL) {
+        return ST_ERROR;
+    }
+    memcpy(slot, &snap, sizeof snap);
     return ST_OK;
 }

@@ -63,8 +63,15 @@ typedef struct {
     long long sample_index;    /* discrete-time models: index k of the current sample */
 } Snapshot;
 
+/* An FMU state handed to the importer: a snapshot in the instance's list of allocated states. */
+typedef struct StateNode {
+    Snapshot s;
+    struct StateNode *next;
+} StateNode;
+
 typedef struct {
     Snapshot s;
+    StateNode *states;        /* every FMU state allocated by this instance (freed by FreeInstance) */
     int is_cosimulation;
     int logging_on;
     int category_on[N_CATEGORIES];
