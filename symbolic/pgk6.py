@@ -273,25 +273,23 @@ class Robot:
         viscous, coulomb : array_like (6,), optional
             Actuator friction [N s/m], [N]; ``params`` by default.
         """
-        x, single = _samples("pose", pose, 6)
-        n = x.shape[0]
-        v, _ = _samples("vel", vel, 6, n=n)
-        a, _ = _samples("acc", acc, 6, n=n)
-        (Qm,) = self._eval("inverse_dynamics", single, x, v, a, *self._dyn_params(payload_mass, viscous, coulomb))
-        if not math.isfinite(Qm.sum()):
-            self._raise_unreachable(x)
-        return Qm
+        return self._dynamics("inverse_dynamics", pose, vel, ("acc", acc), payload_mass, viscous, coulomb)
 
     def forward_dynamics(self, pose, vel, Qm, payload_mass=None, viscous=None, coulomb=None) -> np.ndarray:
         """Platform acceleration ``q_p_ddot`` produced by the motor forces ``Qm`` [N] at ``(pose, vel)``."""
+        return self._dynamics("forward_dynamics", pose, vel, ("Qm", Qm), payload_mass, viscous, coulomb)
+
+    def _dynamics(self, name, pose, vel, third, payload_mass, viscous, coulomb) -> np.ndarray:
+        """Evaluate ``name``(pose, vel, third, payload_mass, viscous, coulomb); a non-finite result is a
+        :class:`WorkspaceError` naming the leg that cannot reach the pose."""
         x, single = _samples("pose", pose, 6)
         n = x.shape[0]
         v, _ = _samples("vel", vel, 6, n=n)
-        f, _ = _samples("Qm", Qm, 6, n=n)
-        (acc,) = self._eval("forward_dynamics", single, x, v, f, *self._dyn_params(payload_mass, viscous, coulomb))
-        if not math.isfinite(acc.sum()):
+        w, _ = _samples(third[0], third[1], 6, n=n)
+        (out,) = self._eval(name, single, x, v, w, *self._dyn_params(payload_mass, viscous, coulomb))
+        if not math.isfinite(out.sum()):
             self._raise_unreachable(x)
-        return acc
+        return out
 
     # -- helpers ------------------------------------------------------------------------------
     def _mp(self, payload_mass):
