@@ -76,7 +76,13 @@ from pathlib import Path
 import numpy as np
 
 from cosim import metrics
-from cosim.datafiles import atomic_write_bytes, read_table, write_csv, write_npz
+from cosim.datafiles import (
+    atomic_write_bytes,
+    read_table,
+    save_figure,
+    write_csv,
+    write_npz,
+)
 from cosim.narx import NARX
 from cosim.prbs import PAPER_BAND, PAPER_DURATION, PAPER_LEVELS, prbs
 from symbolic.pam2 import OUTPUT_NAMES, OUTPUT_UNITS, PAMArm
@@ -591,11 +597,7 @@ def _plot(result: PAMIdentification, path: Path) -> Path:
         axes[1, col].set_xlabel("t [s]")
     axes[0, 0].legend(loc="best", fontsize=8)
     fig.tight_layout()
-    buf_path = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(buf_path, dpi=110)
-    plt.close(fig)
-    buf_path.replace(path)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 # ---------------------------------------------------------------------------------------------- scenario d

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.datafiles import save_figure
+
 __all__ = ["Results", "tracking_rms", "snr_db"]
 
 
@@ -258,8 +260,7 @@ class Results:
         if title:
             fig.suptitle(title)
         fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        save_figure(fig, path, dpi=110)
         return path
 
     def __repr__(self):

@@ -30,6 +30,7 @@ import numpy as np
 
 from cosim.blocks import FMUBlock, Port, PythonBlock, TableSource
 from cosim.control import POSE_UNITS, VEL_UNITS, design_pd, pd_block
+from cosim.datafiles import save_figure
 from cosim.master import System
 from cosim.results import tracking_rms
 
@@ -377,8 +378,7 @@ def _plot_identification(ident, out, opts, h):
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "snr_over_time.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "snr_over_time.png", dpi=110)
     n = min(len(tgt), int(round(20.0 / (opts.rate * h))))
     fig, axes = plt.subplots(6, 1, figsize=(8, 10), sharex=True)
     for i, ax in enumerate(axes):
@@ -388,8 +388,7 @@ def _plot_identification(ident, out, opts, h):
     axes[0].legend(fontsize=7)
     axes[-1].set_xlabel(f"sample of the last pass ({opts.rate * h * 1e3:.0f} ms)")
     fig.tight_layout()
-    fig.savefig(out / "estimates_last_pass.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "estimates_last_pass.png", dpi=110)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -544,8 +543,7 @@ def _plot_control(out, plots):
         ax.legend(fontsize=7)
     axes[-1, 0].set_xlabel("time [s]")
     fig.tight_layout()
-    fig.savefig(out / "tracking_error.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "tracking_error.png", dpi=110)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.datafiles import save_figure
 from cosim.study import StudyResult
 
 __all__ = ["write_report", "PAPER_TABLES", "PAPER_CHOICES"]
@@ -91,8 +92,7 @@ def _figures(result: StudyResult, out: Path) -> dict:
                                      f"{figname}-like: success rates of {sweep.parameter}, {_LABEL[act]} ({fixed})")
             fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7, frameon=False)
             fig.tight_layout(rect=(0, 0.12, 1, 1))
-            fig.savefig(out / name, dpi=110)
-            plt.close(fig)
+            save_figure(fig, out / name, dpi=110)
             files[(act, sweep.parameter)] = name
     # Figs. 8-9-like: the chosen networks continuing on-line on the first test trajectory
     from cosim.narx import NARX
@@ -121,8 +121,7 @@ def _figures(result: StudyResult, out: Path) -> dict:
                               f"on-line on {test}", fontsize=8)
             fig.tight_layout()
             name = f"estimates_{act}.png"
-            fig.savefig(out / name, dpi=110)
-            plt.close(fig)
+            save_figure(fig, out / name, dpi=110)
             files[(act, "estimates")] = name
     return files
 

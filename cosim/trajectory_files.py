@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.datafiles import read_table, write_csv, write_npz
+from cosim.datafiles import read_table, save_figure, write_csv, write_npz
 from symbolic.conventions import POSE_NAMES, POSE_UNITS
 from symbolic.trajectories import Trajectory
 
@@ -103,8 +103,7 @@ def plot_trajectories(trajs: list[Trajectory], out_dir: str | Path, highlight: i
         fig.suptitle(title)
         fig.tight_layout()
         p = out_dir / fname
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
+        save_figure(fig, p, dpi=110)
         paths.append(p)
 
     grid("Generalized coordinates of the manipulated object (cf. Fig. 2)", lambda tr: tr.pose,
@@ -121,7 +120,6 @@ def plot_trajectories(trajs: list[Trajectory], out_dir: str | Path, highlight: i
     ax.set_zlabel("Z [m]")
     ax.set_title("Platform paths on six parallel surfaces")
     p = out_dir / "fig2_path3d.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    save_figure(fig, p, dpi=110)
     paths.append(p)
     return paths

@@ -141,6 +141,8 @@ def _print_summary(result) -> None:
 def _plot_experiment(exp, path: Path) -> Path:
     import matplotlib
 
+    from cosim.datafiles import save_figure
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -154,8 +156,4 @@ def _plot_experiment(exp, path: Path) -> Path:
     axes[0].set_title("PRBS experiment on the simulated 2-axis PAM arm (seed 001, Fig. 6)")
     axes[-1].set_xlabel("t [s]")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_figure(fig, path, dpi=100)
