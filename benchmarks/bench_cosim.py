@@ -7,7 +7,7 @@ per-block breakdown of the scenario c systems (profiled run), and the same FMU-o
 exported to SSP and run by independent engines (Ecos through ecospy, libcosim through
 libcosimpy, each in a subprocess; an engine that is not installed is reported as such).
 The 1 ms NARX configuration runs twice: with the identifier's default engine (the compiled
-per-sample update of ``cosim.online_learner``) and with the previous one (``partial_fit`` in
+per-sample update of ``cosim.identification.online``) and with the previous one (``partial_fit`` in
 chunks), so the two engines are compared in the same run.
 
 Run::
@@ -30,9 +30,9 @@ import numpy as np
 
 
 def _identifier(traj, rate, engine):
-    """Scenario c's on-line identifier with the given learning engine (see ``cosim.identifier_blocks.ENGINES``)."""
-    from cosim.identifier_blocks import IdentifierBlock
-    from cosim.scenarios import IdentificationOptions, _make_identifier, _ranges
+    """Scenario c's on-line identifier with the given learning engine (see ``cosim.identification.blocks.ENGINES``)."""
+    from cosim.identification.blocks import IdentifierBlock
+    from cosim.experiments.pgk6.scenarios import IdentificationOptions, _make_identifier, _ranges
 
     blk = _make_identifier(IdentificationOptions(), traj, rate=rate)
     if engine == blk.engine:
@@ -44,12 +44,12 @@ def _identifier(traj, rate, engine):
 
 
 def _systems(t_end, h, onnx_paths, robot, plant_path, id_path):
-    from cosim.blocks import FMUBlock
-    from cosim.control import design_pd
-    from cosim.identifier_blocks import NarxOnnxBlock
-    from cosim.master import System
-    from cosim.scenarios import _closed_loop, _plant, _reference, pgk6_ports
-    from symbolic.trajectories import paper_trajectories
+    from cosim.runtime.blocks import FMUBlock
+    from cosim.control.pd import design_pd
+    from cosim.identification.blocks import NarxOnnxBlock
+    from cosim.runtime.system import System
+    from cosim.experiments.pgk6.scenarios import _closed_loop, _plant, _reference, pgk6_ports
+    from symbolic.pgk6.trajectories import paper_trajectories
 
     traj = paper_trajectories(robot)[4]
     gains = design_pd(robot)
@@ -95,8 +95,8 @@ TARGET = "c: PD + NARX-ONNX + identifier, both every 1 ms"
 
 def _raw_fmpy(plant_path, n, h, hold):
     """Lower bound: the plant FMU stepped by a bare loop of fmpy low-level calls (no master), holding still at home."""
-    from cosim.blocks import FMUBlock
-    from cosim.scenarios import pgk6_ports
+    from cosim.runtime.blocks import FMUBlock
+    from cosim.experiments.pgk6.scenarios import pgk6_ports
 
     blk = FMUBlock(plant_path, "plant", ports=pgk6_ports("plant"))
     blk.setup(0.0, h, n)
@@ -138,7 +138,7 @@ print("RESULT", (time.perf_counter() - t0) / n)
 
 
 def _engine(script, ssp, h, n, repeats):
-    from cosim.ssp import engine_environment
+    from cosim.runtime.ssp import engine_environment
 
     """Median wall time per step of an independent engine run in a subprocess, or the reason it did not run."""
     times = []
@@ -162,17 +162,17 @@ def main(argv=None) -> int:
     h = 1e-3
     n = int(round(args.t_end / h))
 
-    from cosim.onnx_export import export_onnx
-    from cosim.scenarios import _fmus
+    from cosim.identification.onnx import export_onnx
+    from cosim.experiments.pgk6.scenarios import _fmus
     from symbolic.pgk6 import Robot
 
     robot = Robot.default()
     plant_path, id_path = _fmus(robot, 2)
     tmp = Path(tempfile.mkdtemp(prefix="bench_cosim_"))
     # a model to evaluate: one short on-line identification pass
-    from cosim.control import design_pd
-    from cosim.scenarios import IdentificationOptions, _identify
-    from symbolic.trajectories import paper_trajectories
+    from cosim.control.pd import design_pd
+    from cosim.experiments.pgk6.scenarios import IdentificationOptions, _identify
+    from symbolic.pgk6.trajectories import paper_trajectories
 
     traj = paper_trajectories(robot)[2]
     onnx_paths = {}
@@ -195,7 +195,7 @@ def main(argv=None) -> int:
     raw = statistics.median(_raw_fmpy(plant_path, n, h, hold) for _ in range(args.repeats))
 
     # the FMU-only part through SSP: our master on the imported system, and Ecos
-    from cosim.ssp import export_ssp, import_ssp
+    from cosim.runtime.ssp import export_ssp, import_ssp
 
     ssp = export_ssp(makers["FMU-only part (plant + inverse-dynamics FMU)"](), tmp / "fmu_only.ssp",
                      stop_time=args.t_end, step_size=h)

@@ -35,8 +35,8 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from fmus.build import fmi_headers_dir
-from fmus.pgk6 import POSE_SIGNALS, build_pgk6_fmus, plant_model
-from symbolic.compiled import c_compiler, compile_shared, generate_c
+from fmus.models.pgk6 import POSE_SIGNALS, build_pgk6_fmus, plant_model
+from fmus.codegen import c_compiler, compile_shared, generate_c
 
 POSE = [f"pose_{n}" for n in POSE_SIGNALS]
 VEL = [f"vel_{n}" for n in POSE_SIGNALS]

@@ -4,10 +4,10 @@ Run:  /work/.venv/bin/python benchmarks/bench_narx.py [--repeats 5] [--scheduler
 
 1. Microseconds per on-line update (estimate + one back-propagation step) of one 6-PGK network
    (12 inputs, 7 tanh hidden, 6 outputs) over the 2001-sample training trajectory:
-   ``cosim.fann.online_run`` with B = 1, ``NARX.partial_fit``, against a straightforward per-sample
+   ``cosim.identification.fann.online_run`` with B = 1, ``NARX.partial_fit``, against a straightforward per-sample
    numpy implementation written here (one ``np.outer`` per layer), all in the same run.
 2. The whole default study (HTF + RBF, Steps 2-5, 20 weight sets, 2001 samples) with
-   :func:`cosim.study.run_study`, against the same networks run one by one with the
+   :func:`cosim.identification.study.algorithm.run_study`, against the same networks run one by one with the
    straightforward per-sample loop (on-line pass + free-run of the final network, as the study
    does, Step 5 with both scalings). The one-by-one baseline is measured on a sample of the
    study's networks and scaled to the study's network count (``--full-baseline`` runs all of
@@ -80,10 +80,10 @@ def main(argv=None) -> int:
     ap.add_argument("--sample", type=int, default=60, help="networks timed for the one-by-one baseline")
     args = ap.parse_args(argv)
 
-    from cosim import fann
-    from cosim.narx import NARX
-    from cosim.regressors import RegressorSpec
-    from cosim.study import StudyConfig, _scaling, load_paper_data, run_study
+    from cosim.identification import fann
+    from cosim.identification.narx import NARX
+    from symbolic.narx.regressors import RegressorSpec
+    from cosim.identification.study.algorithm import StudyConfig, _scaling, load_paper_data, run_study
 
     t0 = time.perf_counter()
     data = load_paper_data()
@@ -102,11 +102,11 @@ def main(argv=None) -> int:
     rows.append(("per-sample numpy baseline (one network)", base, 1.0))
     eng = median_time(lambda: fann.online_run({k: v[None] for k, v in w.items()}, X, T, 0.25, "tanh"),
                       args.repeats) / n * 1e6
-    rows.append(("cosim.fann.online_run, B = 1", eng, base / eng))
+    rows.append(("cosim.identification.fann.online_run, B = 1", eng, base / eng))
     pf = median_time(lambda: NARX(1, 1, hidden=7, learning_rate=0.25, random_state=0).partial_fit(U, Y),
                      args.repeats) / n * 1e6
     rows.append(("NARX.partial_fit (incl. setup, metrics)", pf, base / pf))
-    from cosim.online_learner import OnlineLearner
+    from cosim.identification.online import OnlineLearner
 
     def compiled_learner():
         # the co-simulation identifier's engine: one generated-C update per sample on fixed buffers
@@ -120,11 +120,11 @@ def main(argv=None) -> int:
         return time.perf_counter() - t0
 
     cl = statistics.median(compiled_learner() for _ in range(args.repeats)) / n * 1e6
-    rows.append(("cosim.online_learner.OnlineLearner, generated C, one sample per call", cl, base / cl))
+    rows.append(("cosim.identification.online.OnlineLearner, generated C, one sample per call", cl, base / cl))
     B = 440
     wb = {k: np.repeat(v[None], B, axis=0) for k, v in w.items()}
     eb = median_time(lambda: fann.online_run(wb, X, T, np.linspace(0.01, 1, B), "tanh"), args.repeats) / n / B * 1e6
-    rows.append((f"cosim.fann.online_run, B = {B} (per network)", eb, base / eb))
+    rows.append((f"cosim.identification.fann.online_run, B = {B} (per network)", eb, base / eb))
     print("\n## On-line update of one 6-PGK network (12-7-6, tanh), 2000 samples")
     print("| implementation | median us per update | speed-up vs baseline |\n|---|---|---|")
     for name, us_, r in rows:
@@ -175,7 +175,7 @@ def main(argv=None) -> int:
     print("| run | median wall time [s] | speed-up vs one-by-one |\n|---|---|---|")
     how = "all networks" if args.full_baseline else f"{len(sample)} networks timed, scaled to {len(nets)}"
     print(f"| one by one, per-sample numpy loops ({how}) | {t_base:.2f} | 1.00x |")
-    print(f"| cosim.study.run_study, scheduler={args.scheduler!r} (incl. cluster start "
+    print(f"| cosim.identification.study.algorithm.run_study, scheduler={args.scheduler!r} (incl. cluster start "
           f"{result.timings['startup']:.2f} s) | {t_study_med:.2f} | {t_base / t_study_med:.1f}x |")
     print(f"\n(trajectory generation, not part of the study: {t_data:.2f} s; study runs: "
           f"{', '.join(f'{t:.2f}' for t in t_study)} s)")

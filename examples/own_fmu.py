@@ -11,8 +11,8 @@ import sys
 
 import numpy as np
 
-from cosim.blocks import FMUBlock, Port, PythonBlock
-from cosim.master import System, WiringError
+from cosim.runtime.blocks import FMUBlock, Port, PythonBlock
+from cosim.runtime.system import System, WiringError
 
 
 def demo_fmu():

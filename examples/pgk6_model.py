@@ -10,7 +10,7 @@ import argparse
 import numpy as np
 
 from symbolic.pgk6 import Robot
-from symbolic.trajectories import TRAINING_INDEX, paper_trajectories
+from symbolic.pgk6.trajectories import TRAINING_INDEX, paper_trajectories
 
 
 def main() -> None:

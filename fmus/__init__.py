@@ -7,7 +7,7 @@ Any CasADi model becomes a standard FMU through one entry point:
    :class:`Signal` (name, SI unit, start, min, max, description) per scalar of x, u, p and y,
    optionally a validity hook ``valid(x, u, p) -> margins`` (valid iff all ``>= 0``);
 2. ``build_fmu(model, fmi_version=2 or 3, out_dir=None) -> Path`` compiles and zips it (cached by
-   content hash in ``symbolic.compiled.cache_dir()``) and writes a golden reference CSV beside it.
+   content hash in ``fmus.codegen.cache_dir()``) and writes a golden reference CSV beside it.
 
 Example: a damped pendulum (the same path serves ``PAM2_Plant`` and ``NARX_<name>``)::
 
@@ -39,16 +39,16 @@ Exchange Event / Continuous-Time Mode a state outside the valid domain is a Disc
 integrator retries), and SetFMUstate is accepted after an Error (rollback). FreeInstance frees the FMU
 states the importer did not free.
 
-The 6-PGK FMUs (:mod:`fmus.pgk6`)::
+The 6-PGK FMUs (:mod:`fmus.models.pgk6`)::
 
-    from fmus import build_pgk6_fmus
+    from fmus.models.pgk6 import build_pgk6_fmus
     paths = build_pgk6_fmus(robot=None, fmi_versions=(2, 3), out_dir=None)
     # {"PGK6_Plant_fmi2": Path, "PGK6_Plant_fmi3": Path,
     #  "PGK6_InverseDynamics_fmi2": Path, "PGK6_InverseDynamics_fmi3": Path}
 
-A trained NARX network (weights dict) as ``NARX_<name>``, delay line as FMU state (:mod:`fmus.narx`)::
+A trained NARX network (weights dict) as ``NARX_<name>``, delay line as FMU state (:mod:`fmus.models.narx`)::
 
-    from fmus import build_narx_fmus
+    from fmus.models.narx import build_narx_fmus
     paths = build_narx_fmus(model_dict, "pgk6", sample_period=0.01)   # {"NARX_pgk6_fmi2": Path, ...}
 
 Load them with ``fmpy`` (``FMU2Slave`` / ``FMU3Slave``, ``simulate_fmu``) or any FMI importer.
@@ -56,9 +56,6 @@ Load them with ``fmpy`` (``FMU2Slave`` / ``FMU3Slave``, ``simulate_fmu``) or any
 
 from fmus.build import build_fmu, build_fmus
 from fmus.model import FmuModel, SolverDefaults
-from fmus.narx import build_narx_fmus
-from fmus.pgk6 import build_pgk6_fmus
 from fmus.variables import Signal, VariableTable
 
-__all__ = ["FmuModel", "Signal", "SolverDefaults", "VariableTable", "build_fmu", "build_fmus", "build_pgk6_fmus",
-           "build_narx_fmus"]
+__all__ = ["FmuModel", "Signal", "SolverDefaults", "VariableTable", "build_fmu", "build_fmus"]

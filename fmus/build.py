@@ -3,23 +3,23 @@
 ``build_fmu(model, fmi_version)`` returns the path of a cached ``<name>_fmi<v>.fmu``:
 
 1. CasADi generates ``mdl_f``, ``mdl_g``, ``mdl_v`` and ``mdl_jvp`` (cse) through
-   :func:`symbolic.compiled.generate_c`;
+   :func:`fmus.codegen.generate_c`;
 2. the variable table becomes ``model_config.h`` (value-reference layout and tables);
 3. the shared glue ``fmus/c/fmi2_glue.c`` or ``fmi3_glue.c`` (which includes ``fmu_core.c``) is
-   compiled with the generated C by :func:`symbolic.compiled.compile_shared` with
+   compiled with the generated C by :func:`fmus.codegen.compile_shared` with
    ``-Wall -Wextra -Werror -fvisibility=hidden`` (only the FMI functions are exported), against the
    FMI headers shipped by fmpy (``fmpy/c-code``);
 4. ``modelDescription.xml``, ``binaries/linux64/<name>.so`` (FMI 2) or
    ``binaries/x86_64-linux/<name>.so`` (FMI 3), ``sources/`` and ``documentation/`` are zipped.
 
-Builds are cached in ``symbolic.compiled.cache_dir()/fmu/`` under a content hash of the generated
+Builds are cached in ``fmus.codegen.cache_dir()/fmu/`` under a content hash of the generated
 C, the glue sources, the model description and the compiler command, so every test and every user
 re-uses a built FMU. Next to each FMU the build writes ``<name>_fmi<v>_ref.csv``: a golden run of
 the *Python/CasADi* model (scipy ``solve_ivp``, rtol 1e-11) over the model's ``default_experiment``
 with inputs and parameters at their start values; the same file is packed as
 ``documentation/reference.csv``.
 
-The 6-PGK FMUs: :func:`build_pgk6_fmus` (see :mod:`fmus.pgk6`).
+The 6-PGK FMUs: :func:`build_pgk6_fmus` (see :mod:`fmus.models.pgk6`).
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ import numpy as np
 from fmus.model import FmuModel
 from fmus.model_description import model_description_xml
 
-__all__ = ["build_fmu", "build_fmus", "build_pgk6_fmus", "golden_run", "fmi_headers_dir", "C_FLAGS",
+__all__ = ["build_fmu", "build_fmus", "golden_run", "fmi_headers_dir", "C_FLAGS",
            "platform_folder"]
 
 C_FLAGS = ("-Wall", "-Wextra", "-Werror", "-fvisibility=hidden", "-DCASADI_SYMBOL_EXPORT=")
@@ -232,7 +232,7 @@ def build_fmu(model: FmuModel, fmi_version: int = 2, out_dir: str | Path | None 
     RuntimeError
         The C compiler failed (the message holds its stderr).
     """
-    from symbolic.compiled import cache_dir
+    from fmus.codegen import cache_dir
 
     if not isinstance(model, FmuModel):
         raise ValueError(f"model must be an FmuModel, got {type(model).__name__}")
@@ -305,7 +305,7 @@ def _pack(model, fmi_version, sources, token, folder, fmu_path, ref_path, golden
 
 def _sources(model: FmuModel) -> tuple[dict[str, str], str]:
     """All C sources of the model's binary (``model_config.h`` with a ``{token}`` placeholder) and their hash."""
-    from symbolic.compiled import generate_c
+    from fmus.codegen import generate_c
 
     functions = model.c_functions()
     with tempfile.TemporaryDirectory() as tmp:
@@ -325,7 +325,7 @@ def _sources(model: FmuModel) -> tuple[dict[str, str], str]:
 
 def _library(model: FmuModel, sources: dict[str, str], token: str, folder: Path) -> Path:
     """Compile (once per model) the shared library holding both the FMI 2.0 and the FMI 3.0 functions."""
-    from symbolic.compiled import compile_shared
+    from fmus.codegen import compile_shared
 
     lib = folder / f"{model.name}.so"
     if lib.is_file():
@@ -355,9 +355,3 @@ def build_fmus(model: FmuModel, fmi_versions=(2, 3), out_dir: str | Path | None 
         raise ValueError(f"fmi_versions must be a non-empty subset of (2, 3), got {fmi_versions!r}")
     return {f"{model.name}_fmi{v}": build_fmu(model, v, out_dir) for v in versions}
 
-
-def build_pgk6_fmus(robot=None, fmi_versions=(2, 3), out_dir=None) -> dict[str, Path]:
-    """The 6-PGK FMUs; see :func:`fmus.pgk6.build_pgk6_fmus`."""
-    from fmus.pgk6 import build_pgk6_fmus as _build
-
-    return _build(robot=robot, fmi_versions=fmi_versions, out_dir=out_dir)

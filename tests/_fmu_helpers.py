@@ -69,7 +69,7 @@ def built(name: str, fmi_version: int):
         return build_fmu(pendulum_model(), fmi_version)
     if name == "Filter2":
         return build_fmu(discrete_model(), fmi_version)
-    from fmus.pgk6 import build_pgk6_fmus
+    from fmus.models.pgk6 import build_pgk6_fmus
 
     return build_pgk6_fmus(fmi_versions=(fmi_version,))[f"{name}_fmi{fmi_version}"]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim import fann
+from cosim.identification import fann
 
 
 def teacher_data(N=600, seed=0, n_h=4):

@@ -17,10 +17,10 @@ def _use_pip_tbb() -> None:
     """Ecos (ecospy), an independent FMI importer of the tests, links oneTBB (libtbb.so.12).
 
     Without the system library, use the one of PyPI's ``tbb`` package (a test dependency): put it
-    on the library path of the importer subprocesses (:func:`cosim.ssp.engine_environment`) and
+    on the library path of the importer subprocesses (:func:`cosim.runtime.ssp.engine_environment`) and
     preload it for the tests that import ecospy in this process.
     """
-    from cosim.ssp import engine_environment
+    from cosim.runtime.ssp import engine_environment
 
     env = engine_environment()
     if env.get("LD_LIBRARY_PATH") != os.environ.get("LD_LIBRARY_PATH"):
@@ -40,7 +40,7 @@ def robot() -> Robot:
 @pytest.fixture(scope="session")
 def paper_trajs(robot):
     """The six paper trajectories of the default robot."""
-    from symbolic.trajectories import paper_trajectories
+    from symbolic.pgk6.trajectories import paper_trajectories
 
     return paper_trajectories(robot)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.arx import ARX
+from cosim.identification.arx import ARX
 
 
 def test_arx_recovers_linear_system():

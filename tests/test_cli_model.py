@@ -7,8 +7,8 @@ import json
 import numpy as np
 
 from cosim.cli import main
-from cosim.trajectory_files import load_trajectory
-from symbolic.parameters import default_parameters_path
+from cosim.io.trajectories import load_trajectory
+from symbolic.pgk6.parameters import default_parameters_path
 
 
 def test_model_info_json(capsys):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import random_states
-from symbolic import compiled
+from fmus import codegen as compiled
 
 
 def _random_inputs(robot, name, n, rng):
@@ -27,21 +27,21 @@ def test_generated_c_equals_symbolic(robot, name):
     n = 7
     inputs = _random_inputs(robot, name, n, rng)
     f = robot.functions[name]
-    c_out = robot.compiled[name](*inputs, n=n)
+    c_out = robot.evaluators[name](*inputs, n=n)
     for k in range(n):
         sym = f(*[x[k] for x in inputs])
         sym = sym if isinstance(sym, (list, tuple)) else [sym]
         for j, s in enumerate(sym):
             ref = np.array(s).ravel(order="F")
             np.testing.assert_allclose(c_out[j][k], ref, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(ref).max()))
-        one = robot.compiled[name].call1(*[x[k] for x in inputs])
+        one = robot.evaluators[name].call1(*[x[k] for x in inputs])
         for j in range(len(one)):
             np.testing.assert_array_equal(one[j], c_out[j][k])
 
 
 def test_batch_shares_stride_zero_inputs(robot):
     pose, vel, acc = random_states(robot, 5, seed=3)
-    f = robot.compiled["inverse_dynamics"]
+    f = robot.evaluators["inverse_dynamics"]
     z = np.zeros(6)
     shared = f(pose, vel, acc, np.array([2.5]), z, z, n=5)[0]
     per_sample = f(pose, vel, acc, np.full((5, 1), 2.5), np.zeros((5, 6)), np.zeros((5, 6)), n=5)[0]
@@ -74,13 +74,13 @@ def test_compiler_error_is_reported(tmp_path):
 
 def test_wrong_input_count(robot):
     with pytest.raises(TypeError, match="ik takes 1 inputs, got 2"):
-        robot.compiled["ik"](np.zeros(6), np.zeros(6))
+        robot.evaluators["ik"](np.zeros(6), np.zeros(6))
     with pytest.raises(TypeError, match="ik takes 1 inputs, got 2"):
-        robot.compiled["ik"].call1(np.zeros(6), np.zeros(6))
+        robot.evaluators["ik"].call1(np.zeros(6), np.zeros(6))
 
 
 def test_bind_evaluates_in_place_on_fixed_buffers(robot):
-    f = robot.compiled["ik"]
+    f = robot.evaluators["ik"]
     pose = robot.params.home_pose.copy()
     q = np.empty(6)
     call = f.bind([pose], [q])

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from cosim.blocks import Port, PythonBlock
-from cosim.control import POSE_UNITS, VEL_UNITS, design_pd, linearize_at_home, pd_block
-from cosim.master import System
+from cosim.runtime.blocks import Port, PythonBlock
+from cosim.control.pd import POSE_UNITS, VEL_UNITS, design_pd, linearize_at_home, pd_block
+from cosim.runtime.system import System
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from cosim.commands import fmu as fmu_command
-from symbolic.parameters import default_parameters_path
+from cosim.cli import fmu as fmu_command
+from symbolic.pgk6.parameters import default_parameters_path
 
 
 def _run(argv) -> int:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from _fmu_helpers import built, description, get_real, init, instance, set_real, unzipped, vrs
-from symbolic.compiled import c_compiler
+from fmus.codegen import c_compiler
 
 HERE = Path(__file__).parent
 
@@ -55,7 +55,7 @@ def test_libcosim_reproduces_the_golden_run(name, tmp_path):
 
 def test_libcosim_and_fmpy_agree_on_the_inverse_dynamics(tmp_path):
     from symbolic.pgk6 import Robot
-    from symbolic.trajectories import paper_trajectories
+    from symbolic.pgk6.trajectories import paper_trajectories
 
     tr = paper_trajectories(Robot.default())[3]
     path = built("PGK6_InverseDynamics", 2)
@@ -97,7 +97,7 @@ def test_ecos_reproduces_the_golden_run(name, version, tmp_path):
 @pytest.mark.parametrize("version", [2, 3])
 def test_ecos_inverse_dynamics_matches_the_robot(version, tmp_path):
     from symbolic.pgk6 import Robot
-    from symbolic.trajectories import paper_trajectories
+    from symbolic.pgk6.trajectories import paper_trajectories
 
     robot = Robot.default()
     tr = paper_trajectories(robot)[4]

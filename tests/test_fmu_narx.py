@@ -9,11 +9,11 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from _fmu_helpers import description, get_real, init, instance, set_real, vrs
-from fmus.narx import build_narx_fmus, narx_model
+from fmus.models.narx import build_narx_fmus, narx_model
 
 
 def _weights(seed=3):
-    from symbolic.narx import narx_dimensions
+    from symbolic.narx.network import narx_dimensions
 
     rng = np.random.default_rng(seed)
     model = {"activation": "tanh", "input_lags": [2, 1], "input_delay": [0, 1], "output_lags": [2],
@@ -46,7 +46,7 @@ def test_narx_fmu_validates_and_is_cosimulation_only(version):
 
 @pytest.mark.parametrize("version", [2, 3])
 def test_narx_fmu_free_run_equals_the_casadi_network(version):
-    from symbolic.narx import narx_step_function
+    from symbolic.narx.network import narx_step_function
 
     step = narx_step_function(_weights())
     path = _fmus()[f"NARX_test_fmi{version}"]

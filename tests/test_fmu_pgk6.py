@@ -13,7 +13,7 @@ from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
 from _fmu_helpers import built, description, get_real, init, instance, set_int, set_real, vrs
-from fmus.pgk6 import POSE_SIGNALS
+from fmus.models.pgk6 import POSE_SIGNALS
 
 VERSIONS = [2, 3]
 POSE = [f"pose_{n}" for n in POSE_SIGNALS]
@@ -33,7 +33,7 @@ def robot():
 
 @functools.lru_cache(maxsize=None)
 def trajectories():
-    from symbolic.trajectories import paper_trajectories
+    from symbolic.pgk6.trajectories import paper_trajectories
 
     return paper_trajectories(robot())
 

@@ -354,7 +354,7 @@ def test_directional_derivative_at_an_invalid_state_is_not_ok(version):
 
 def test_generated_c_tables_compile_together_with_limits_h(tmp_path):
     from _fmu_helpers import pendulum_model
-    from symbolic.compiled import c_compiler
+    from fmus.codegen import c_compiler
 
     src = tmp_path / "tables.c"
     src.write_text("#include <limits.h>\n#include <math.h>\n" + pendulum_model().variable_table().c_tables()

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from cosim.blocks import TableSource
-from cosim.identifier_blocks import IdentifierBlock, NarxOnnxBlock
-from cosim.master import System
-from cosim.narx import NARX
-from cosim.onnx_export import NarxStream, export_onnx
+from cosim.runtime.blocks import TableSource
+from cosim.identification.blocks import IdentifierBlock, NarxOnnxBlock
+from cosim.runtime.system import System
+from cosim.identification.narx import NARX
+from cosim.identification.onnx import NarxStream, export_onnx
 
 
 def data(n=120, seed=0):
@@ -88,7 +88,7 @@ def test_generic_onnx_block_evaluates_its_graph_at_every_point(tmp_path):
     import onnx
     from onnx import TensorProto, helper
 
-    from cosim.blocks import ONNXBlock
+    from cosim.runtime.blocks import OnnxBlock
 
     x = helper.make_tensor_value_info("x", TensorProto.DOUBLE, [1, 3])
     y = helper.make_tensor_value_info("y", TensorProto.DOUBLE, [1, 3])
@@ -96,11 +96,11 @@ def test_generic_onnx_block_evaluates_its_graph_at_every_point(tmp_path):
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     onnx.save(model, tmp_path / "square.onnx")
-    blk = ONNXBlock(tmp_path / "square.onnx", "sq", units={"x": "m", "y": "m2"})
+    blk = OnnxBlock(tmp_path / "square.onnx", "sq", units={"x": "m", "y": "m2"})
     assert [(p.name, p.size, p.unit) for p in blk.inputs] == [("x", 3, "m")] and blk.has_feedthrough
     t = np.linspace(0.0, 1.0, 11)
     v = np.column_stack([t, -2 * t, t ** 2])
     res = System([TableSource("src", t, {"v": v}, units={"v": "m"}), blk], [("src.v", "sq.x")]).run(t_end=1.0, h=0.1)
     np.testing.assert_allclose(res["sq.y"], v ** 2, rtol=1e-15, atol=1e-15)
     with pytest.raises(ValueError, match="units given for unknown ONNX inputs/outputs"):
-        ONNXBlock(tmp_path / "square.onnx", "sq", units={"z": "m"})
+        OnnxBlock(tmp_path / "square.onnx", "sq", units={"z": "m"})

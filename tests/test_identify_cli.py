@@ -1,4 +1,4 @@
-"""``cosim identify`` and ``cosim study`` (cosim/commands/identify.py): files written, ranges in samples and
+"""``cosim identify`` and ``cosim study`` (cosim/cli/identify.py): files written, ranges in samples and
 seconds, validated ONNX, and clear errors that leave no partial files."""
 
 from __future__ import annotations
@@ -8,10 +8,10 @@ import argparse
 import numpy as np
 import pytest
 
-from cosim.commands import identify
-from cosim.datafiles import write_csv, write_npz
-from cosim.narx import NARX
-from cosim.onnx_export import load_onnx
+from cosim.cli import identify
+from cosim.io.datafiles import write_csv, write_npz
+from cosim.identification.narx import NARX
+from cosim.identification.onnx import load_onnx
 
 from _narx_data import teacher_data
 

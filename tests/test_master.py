@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from cosim.blocks import Block, Port, PythonBlock, Status, StepDiscarded, TableSource
-from cosim.master import AlgebraicLoopError, CosimError, System, WiringError
-from cosim.results import Results
+from cosim.runtime.blocks import Block, Port, PythonBlock, Status, StepDiscarded, TableSource
+from cosim.runtime.system import AlgebraicLoopError, CosimError, System, WiringError
+from cosim.runtime.results import Results
 
 
 def gain(name, k, feedthrough=True, unit=""):
@@ -347,7 +347,7 @@ def test_summary_reports_tracking_rms_and_snr_by_their_definitions():
 
 
 def test_a_block_without_rollback_says_so():
-    from cosim.blocks import Block, RollbackError
+    from cosim.runtime.blocks import Block, RollbackError
 
     class Plain(Block):
         pass

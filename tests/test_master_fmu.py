@@ -5,8 +5,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from cosim.blocks import FMUBlock, ModelExchangeBlock, Port, PythonBlock
-from cosim.master import AlgebraicLoopError, CosimError, System
+from cosim.runtime.blocks import FMUBlock, ModelExchangeBlock, Port, PythonBlock
+from cosim.runtime.system import AlgebraicLoopError, CosimError, System
 from fmus.build import build_fmu
 from fmus.model import FmuModel
 from fmus.variables import Signal

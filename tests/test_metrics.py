@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim import metrics
+from cosim.identification import metrics
 
 
 @pytest.fixture()

@@ -1,14 +1,14 @@
 """The NARX estimator: regressors (eqs. 7-8), gradients vs finite differences, on-line/batch training laws,
-divergence handling, persistence, bad inputs, and the casadi network (symbolic/narx.py) vs numpy and its C."""
+divergence handling, persistence, bad inputs, and the casadi network (symbolic/narx/network.py) vs numpy and its C."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from cosim import fann
-from cosim.narx import NARX, NotFittedError
-from cosim.regressors import RegressorSpec
+from cosim.identification import fann
+from cosim.identification.narx import NARX, NotFittedError
+from symbolic.narx.regressors import RegressorSpec
 
 from _narx_data import teacher_data
 
@@ -111,7 +111,7 @@ def test_online_update_is_one_gradient_step(activation):
 
 @pytest.mark.parametrize("activation", ["tanh", "rbf"])
 def test_freerun_sensitivity_matches_finite_differences(activation):
-    from cosim.narx import _freerun_sensitivity
+    from cosim.identification.narx import _freerun_sensitivity
 
     spec = RegressorSpec.create(1, 2, input_lags=2, output_lags=[2, 1], input_delay=1)
     rng = np.random.default_rng(4)
@@ -335,7 +335,7 @@ def _stream(f, U, Y, k0, free):
 
 @pytest.mark.parametrize("activation", ["tanh", "rbf"])
 def test_casadi_step_function_equals_numpy(mimo_model, activation):
-    from symbolic.narx import narx_regressor_function, narx_step_function
+    from symbolic.narx.network import narx_regressor_function, narx_step_function
 
     model, U, Y = mimo_model
     model = NARX.from_dict(dict(model.to_dict(), activation=activation))
@@ -354,7 +354,7 @@ def test_casadi_step_function_equals_numpy(mimo_model, activation):
 
 
 def test_state_layout_names(mimo_model):
-    from symbolic.narx import narx_dimensions, narx_state_names
+    from symbolic.narx.network import narx_dimensions, narx_state_names
 
     model, _, _ = mimo_model
     d = model.to_dict()
@@ -366,8 +366,8 @@ def test_state_layout_names(mimo_model):
 
 
 def test_generated_c_equals_numpy(mimo_model):
-    from symbolic.compiled import compile_functions
-    from symbolic.narx import narx_regressor_function, narx_step_function
+    from fmus.codegen import compile_functions
+    from symbolic.narx.network import narx_regressor_function, narx_step_function
 
     model, U, Y = mimo_model
     d = model.to_dict()
@@ -386,7 +386,7 @@ def test_generated_c_equals_numpy(mimo_model):
 
 
 def test_symbolic_narx_bad_model():
-    from symbolic.narx import narx_step_function
+    from symbolic.narx.network import narx_step_function
 
     with pytest.raises(ValueError, match="lacks the entries"):
         narx_step_function({"activation": "tanh"})

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from cosim import fann
-from cosim.blocks import TableSource
-from cosim.identifier_blocks import IdentifierBlock
-from cosim.master import System
-from cosim.narx import NARX
-from cosim.online_learner import OnlineLearner, compile_online_stream, compile_online_update
-from cosim.regressors import RegressorSpec
-from symbolic.narx import narx_online_stream_function, narx_online_update_function
+from cosim.identification import fann
+from cosim.runtime.blocks import TableSource
+from cosim.identification.blocks import IdentifierBlock
+from cosim.runtime.system import System
+from cosim.identification.narx import NARX
+from cosim.identification.online import OnlineLearner, compile_online_stream, compile_online_update
+from symbolic.narx.regressors import RegressorSpec
+from symbolic.narx.network import narx_online_stream_function, narx_online_update_function
 
 
 def teacher(n, seed=0, n_u=2):
@@ -264,7 +264,7 @@ def test_block_bad_engine():
 
 @pytest.fixture(scope="module")
 def onnx_zero_delay(tmp_path_factory):
-    from cosim.onnx_export import export_onnx
+    from cosim.identification.onnx import export_onnx
 
     U, Y = teacher(120, seed=9)
     model = NARX(input_lags=[2, 1], output_lags=[1, 2], input_delay=[0, 1], hidden=4, random_state=3).fit(U, Y)
@@ -273,8 +273,8 @@ def onnx_zero_delay(tmp_path_factory):
 
 @pytest.mark.parametrize("feedback", ["measured", "free-run"])
 def test_onnx_block_with_direct_feedthrough_matches_streaming_wrapper(onnx_zero_delay, feedback):
-    from cosim.identifier_blocks import NarxOnnxBlock
-    from cosim.onnx_export import NarxStream
+    from cosim.identification.blocks import NarxOnnxBlock
+    from cosim.identification.onnx import NarxStream
 
     U, Y = teacher(60, seed=10)
     t = np.arange(len(U), dtype=float)

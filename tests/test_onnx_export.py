@@ -7,8 +7,8 @@ import numpy as np
 import onnx
 import pytest
 
-from cosim.narx import NARX
-from cosim.onnx_export import NarxStream, OPSET, export_onnx, load_onnx
+from cosim.identification.narx import NARX
+from cosim.identification.onnx import NarxStream, OPSET, export_onnx, load_onnx
 
 
 @pytest.fixture(scope="module", params=["tanh", "rbf"])
@@ -45,7 +45,7 @@ def test_parity_checker_and_metadata(fitted, tmp_path, dtype):
         # compare with the numpy network at the float32-rounded regressor the file receives
         X = X.astype(np.float32).astype(float)
         Us, Ys = model._scaled(U, Y)
-        from cosim import fann
+        from cosim.identification import fann
 
         off, sc = model.spec_.feature_affine(model.input_offset_, model.input_scale_, model.output_offset_,
                                              model.output_scale_)
@@ -57,7 +57,7 @@ def test_parity_checker_and_metadata(fitted, tmp_path, dtype):
 
 
 def test_stream_equals_predict_and_casadi(fitted, tmp_path):
-    from symbolic.narx import narx_step_function
+    from symbolic.narx.network import narx_step_function
 
     model, U, Y = fitted
     stream = NarxStream(export_onnx(model, tmp_path / "m.onnx", dtype="float64"))

@@ -1,4 +1,4 @@
-"""``cosim pam experiment | identify | report | fmu`` (cosim/commands/pam.py), run as a new user would."""
+"""``cosim pam experiment | identify | report | fmu`` (cosim/cli/pam.py), run as a new user would."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from cosim.commands import pam as pam_commands
+from cosim.cli import pam as pam_commands
 
 
 def _run(*argv) -> int:
@@ -48,7 +48,7 @@ def test_experiment_options(tmp_path, capsys):
     out = tmp_path / "aprbs"
     assert _run("pam", "experiment", "--out", str(out), "--signal", "aprbs", "--no-noise", "--duration", "20",
                 "--no-plots") == 0
-    from cosim.pam import load_experiment
+    from cosim.experiments.pam.pipeline import load_experiment
 
     exp = load_experiment(out)
     assert len(exp.t) == 200 and len(np.unique(exp.u[:, 0])) > 2

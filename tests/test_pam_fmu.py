@@ -1,4 +1,4 @@
-"""The PAM2_Plant FMU (fmus/pam2.py): validation, CS/ME against the Python model, input range check."""
+"""The PAM2_Plant FMU (fmus/models/pam2.py): validation, CS/ME against the Python model, input range check."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
-from cosim.prbs import prbs
-from fmus.pam2 import MODEL_NAME, build_pam2_fmus, pam2_model
+from cosim.identification.prbs import prbs
+from fmus.models.pam2 import MODEL_NAME, build_pam2_fmus, pam2_model
 from symbolic.pam2 import PAMArm
 
 

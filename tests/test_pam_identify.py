@@ -1,4 +1,4 @@
-"""Inverse MIMO NARX11 identification of the simulated PAM arm (cosim/pam.py): bound, files, ONNX, scenario d."""
+"""Inverse MIMO NARX11 identification of the simulated PAM arm (cosim/experiments/pam/pipeline.py): bound, files, ONNX, scenario d."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from cosim import pam
-from cosim.narx import NARX
-from cosim.onnx_export import load_onnx
+from cosim.experiments.pam import pipeline as pam
+from cosim.identification.narx import NARX
+from cosim.identification.onnx import load_onnx
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Physics of the 2-axis PAM arm (symbolic/pam2.py): muscle law, equilibrium, symmetry, energy, integration, errors."""
+"""Physics of the 2-axis PAM arm (symbolic/pam2/model.py): muscle law, equilibrium, symmetry, energy, integration, errors."""
 
 from __future__ import annotations
 
@@ -349,9 +349,9 @@ def test_named_functions_have_named_ports(arm):
 def test_docstring_examples_run():
     import doctest
 
-    import cosim.prbs
+    import cosim.identification.prbs
     import symbolic.pam2
 
-    for module in (symbolic.pam2, cosim.prbs):
+    for module in (symbolic.pam2, cosim.identification.prbs):
         failed, _ = doctest.testmod(module)
         assert failed == 0, module.__name__

@@ -1,11 +1,11 @@
-"""PRBS voltages of seed 001 (cosim/prbs.py): shift register, levels, band, seeds, APRBS and errors."""
+"""PRBS voltages of seed 001 (cosim/identification/prbs.py): shift register, levels, band, seeds, APRBS and errors."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from cosim.prbs import PAPER_BAND, PAPER_LEVELS, PRIMITIVE_TAPS, mls, prbs
+from cosim.identification.prbs import PAPER_BAND, PAPER_LEVELS, PRIMITIVE_TAPS, mls, prbs
 
 
 def _runs(x: np.ndarray) -> list[int]:

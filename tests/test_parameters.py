@@ -7,7 +7,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from symbolic.parameters import ParameterError, default_parameters_path, load_parameters, parameters_from_dict
+from symbolic.pgk6.parameters import ParameterError, default_parameters_path, load_parameters, parameters_from_dict
 
 
 def _data():

@@ -7,7 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cosim.scenarios import ControlOptions, IdentificationOptions, model_based_control, run_scenario
+from cosim.experiments import run_scenario
+from cosim.experiments.pgk6.scenarios import ControlOptions, IdentificationOptions, model_based_control
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +68,7 @@ def test_bad_scenario_arguments_raise(tmp_path):
 
 
 def test_run_command_parses_and_runs(tmp_path, capsys):
-    from cosim.commands import run as run_cmd
+    from cosim.cli import run as run_cmd
 
     parser = argparse.ArgumentParser(prog="cosim")
     run_cmd.add_parser(parser.add_subparsers(dest="command"))
@@ -90,8 +91,8 @@ def test_pam_feedforward_against_pid_alone(tmp_path):
     assert np.all(rms["feedforward+pid"] < rms["pid"]), rms          # the inverse model helps the PID
     assert np.all(rms["feedforward+pid"] < rms["feedforward"]), rms  # and feedback helps the inverse model
     assert (tmp_path / "pam_feedforward.png").is_file()
-    # the co-simulation (FMU + PID block through the master) agrees with the plain Python loop of cosim.pam.track
-    from cosim.pam import PIDGains, scenario_d, track
+    # the co-simulation (FMU + PID block through the master) agrees with the plain Python loop of cosim.experiments.pam.pipeline.track
+    from cosim.experiments.pam.pipeline import PIDGains, scenario_d, track
 
     sc = scenario_d(duration=20.0)
     plain = track(sc.arm, sc.reference, u_ff=None, gains=PIDGains()).rms

@@ -8,9 +8,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from cosim.blocks import FMUBlock, PythonBlock
-from cosim.master import System, WiringError
-from cosim.ssp import export_ssp, import_ssp
+from cosim.runtime.blocks import FMUBlock, PythonBlock
+from cosim.runtime.system import System, WiringError
+from cosim.runtime.ssp import export_ssp, import_ssp
 from fmus.build import build_fmu
 
 from test_master_fmu import first_order

@@ -1,4 +1,4 @@
-"""The paper's algorithm (cosim/study.py): the vectorised engine equals one-by-one training, success rates and
+"""The paper's algorithm (cosim/identification/study/algorithm.py): the vectorised engine equals one-by-one training, success rates and
 choices follow Steps 4'-7', tables on a small configuration, resumable Dask execution, and the report."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cosim.narx import NARX
-from cosim.metrics import snr
-from cosim.study import (PAPER_GAMMAS, StudyConfig, StudyData, Sweep, _scaling, run_study, run_task)
+from cosim.identification.narx import NARX
+from cosim.identification.metrics import snr
+from cosim.identification.study.algorithm import (PAPER_GAMMAS, StudyConfig, StudyData, Sweep, _scaling, run_study, run_task)
 
 N_SAMPLES = 300
 TINY = StudyConfig(n_weight_sets=2, gammas=(0.05, 0.25), hidden_values=(3, 5), max_lag=2, start_hidden=3)
@@ -144,7 +144,7 @@ def test_study_resumes_from_stored_tasks(tiny_study, data):
 
 
 def test_interrupted_study_resumes(data, tmp_path, monkeypatch):
-    import cosim.study as study
+    import cosim.identification.study.algorithm as study
 
     real, calls = study.run_task, []
 
@@ -189,8 +189,8 @@ def test_existing_scheduler_address(tiny_study, data):
 
 
 def test_report_files(tiny_study, tmp_path):
-    from cosim.onnx_export import load_onnx
-    from cosim.study_report import write_report
+    from cosim.identification.onnx import load_onnx
+    from cosim.identification.study.report import write_report
 
     result, _ = tiny_study
     report = write_report(result, tmp_path)

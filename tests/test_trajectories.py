@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.trajectory_files import load_trajectory, write_trajectories
+from cosim.io.trajectories import load_trajectory, write_trajectories
 from symbolic.errors import WorkspaceError
-from symbolic.trajectories import TrajectoryShape, paper_trajectories, shape_samples
+from symbolic.pgk6.trajectories import TrajectoryShape, paper_trajectories, shape_samples
 
 
 def test_six_parallel_trajectories_of_2001_samples(paper_trajs):

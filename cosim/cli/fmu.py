@@ -1,0 +1,73 @@
+"""``cosim fmu``: build the standard FMUs (FMI 2.0 / 3.0, CS + ME) of a robot and check them."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+__all__ = ["add_parser"]
+
+
+def add_parser(subparsers) -> None:
+    fmu = subparsers.add_parser("fmu", help="standard FMUs of the 6-PGK models: build and validate")
+    sub = fmu.add_subparsers(dest="fmu_command", metavar="SUBCOMMAND", required=True)
+
+    build = sub.add_parser(
+        "build",
+        help="build PGK6_Plant and PGK6_InverseDynamics FMUs, each with its golden reference CSV",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    build.add_argument("--robot", type=Path, default=None, help="robot TOML (default: shipped PGK-A)")
+    build.add_argument("--fmi", type=int, nargs="+", choices=(2, 3), default=[2, 3], help="FMI major versions")
+    build.add_argument("--out", type=Path, default=Path("dist"), help="output folder")
+    build.add_argument("--no-validate", action="store_true", help="skip fmpy.validation.validate_fmu")
+    build.add_argument("--json", action="store_true", help="print the built paths as JSON")
+    build.set_defaults(func=_build)
+
+    check = sub.add_parser("validate", help="validate FMU files with fmpy.validation.validate_fmu")
+    check.add_argument("fmus", type=Path, nargs="+", help=".fmu files")
+    check.set_defaults(func=_validate)
+
+
+def _build(args) -> int:
+    from fmus.models.pgk6 import build_pgk6_fmus
+    from symbolic.pgk6 import Robot
+
+    if args.robot is not None and not args.robot.is_file():
+        raise FileNotFoundError(f"--robot: no such file {args.robot}")
+    robot = Robot.default() if args.robot is None else Robot.from_toml(args.robot)
+    paths = build_pgk6_fmus(robot=robot, fmi_versions=tuple(dict.fromkeys(args.fmi)), out_dir=args.out)
+    problems = {} if args.no_validate else _problems(paths.values())
+    if args.json:
+        print(json.dumps({"fmus": {k: str(v) for k, v in paths.items()},
+                          "problems": {str(k): v for k, v in problems.items()}}, indent=2))
+    else:
+        print(f"robot {robot.params.name!r}: {len(paths)} FMUs in {args.out}")
+        for key, path in paths.items():
+            ref = path.with_name(path.stem + "_ref.csv")
+            status = "validation skipped" if args.no_validate else (
+                "valid" if not problems.get(path) else f"{len(problems[path])} problems")
+            print(f"  {key:30s} {path.name}  (+ {ref.name})  {status}")
+        for path, found in problems.items():
+            for p in found:
+                print(f"  {path.name}: {p}")
+    return 1 if any(problems.values()) else 0
+
+
+def _problems(paths) -> dict:
+    from fmpy.validation import validate_fmu
+
+    return {Path(p): validate_fmu(str(p)) for p in paths}
+
+
+def _validate(args) -> int:
+    missing = [p for p in args.fmus if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(f"no such FMU file: {', '.join(map(str, missing))}")
+    problems = _problems(args.fmus)
+    for path, found in problems.items():
+        print(f"{path}: {'valid' if not found else f'{len(found)} problems'}")
+        for p in found:
+            print(f"  {p}")
+    return 1 if any(problems.values()) else 0

@@ -1,0 +1,24 @@
+"""The papers' experiments as co-simulation scenarios: the 6-PGK (a-c, :mod:`cosim.experiments.pgk6`) and the PAM arm (d, :mod:`cosim.experiments.pam`)."""
+
+from __future__ import annotations
+
+from cosim.experiments.pam.scenario import pam_feedforward
+from cosim.experiments.pgk6.scenarios import inverse_dynamics_data, model_based_control, online_identification
+
+__all__ = ["SCENARIOS", "run_scenario"]
+
+#: Scenario name -> the function that runs it (``f(out=None, **options) -> summary dict``).
+_FUNCTIONS = {
+    "inverse-dynamics-data": inverse_dynamics_data,
+    "online-identification": online_identification,
+    "model-based-control": model_based_control,
+    "pam-feedforward": pam_feedforward,
+}
+SCENARIOS = tuple(_FUNCTIONS)
+
+
+def run_scenario(name: str, out=None, **options) -> dict:
+    """Run a scenario by name (one of :data:`SCENARIOS`); keywords go to its function."""
+    if name not in _FUNCTIONS:
+        raise ValueError(f"unknown scenario {name!r}; scenarios are {list(SCENARIOS)}")
+    return _FUNCTIONS[name](out, **options)

@@ -1,0 +1,252 @@
+"""Streaming on-line NARX learning, one sample per call: the 6-PGK paper's estimation-and-identification
+algorithm evaluated in generated C.
+
+At each sample ``k`` the learner makes one call of the generated C of
+:func:`symbolic.narx.network.narx_online_stream_function`, which scales the new sample, gathers the
+regressor of eq. (7) from it and from the delay line (column layout of :mod:`symbolic.narx.regressors`),
+and applies :func:`symbolic.narx.network.narx_online_update_function`: the *estimation* phase
+``y_hat(k)`` with the current weights (eq. (5)), then the *identification* phase, one
+back-propagation step ``w <- w - gamma dE(k)/dw`` with ``E(k) = 1/2 ||y(k) - y_hat(k)||^2``
+in scaled units. The arithmetic is the same as :func:`cosim.identification.fann.online_run` (the engine of
+:meth:`cosim.identification.narx.NARX.partial_fit`); what goes is its per-call overhead (history
+concatenation, scaling, regressor matrix, stacking), which dominates at one sample per call.
+
+The learner writes its state back into the :class:`cosim.identification.narx.NARX` estimator on
+:meth:`OnlineLearner.commit`, leaving the estimator exactly as :meth:`~cosim.identification.narx.NARX.partial_fit`
+over the same samples would (weights, estimates, SNR, loss curve, history), so the learned
+model is saved, exported to ONNX or continued with ``partial_fit`` as usual.
+
+Divergence: when an update leaves a weight non-finite or above the estimator's
+``divergence_limit`` in magnitude, the update is dropped, the learner stops learning and the
+estimator is marked ``diverged_`` at the next commit; nothing is raised. A non-finite
+measured sample is an error instead (bad data is not a training outcome).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from cosim.identification import fann
+
+__all__ = ["OnlineLearner", "compile_online_update", "compile_online_stream"]
+
+
+def compile_online_update(n_x: int, n_h: int, n_y: int, activation: str):
+    """The compiled ``narx_online_update`` Function (:mod:`fmus.codegen` caches the library on disk).
+
+    Returns
+    -------
+    fmus.codegen.CompiledFunction
+        ``(weights[n_w], x[n_x], target[n_y], gamma) -> (y_hat[n_y], weights_next[n_w])``.
+    """
+    from fmus.codegen import compile_functions
+    from symbolic.narx.network import narx_online_update_function
+
+    f = narx_online_update_function(n_x, n_h, n_y, activation)
+    return compile_functions({"update": f}, f"narx_online_update_{activation}")["update"]
+
+
+def compile_online_stream(spec, n_h: int, activation: str):
+    """The compiled ``narx_online_stream`` Function for the lags of ``spec`` (a ``symbolic.narx.regressors.RegressorSpec``).
+
+    Loaded once per process and lag structure (building the Function and hashing its C take
+    tens of milliseconds, which would otherwise count in every run that sets up a learner).
+
+    Returns
+    -------
+    fmus.codegen.CompiledFunction
+        ``(weights, line, sample, offset, scale, gamma, limit) -> (y_hat, y_out, weights_next, line_next,
+        scaled, n_ok)`` (see :mod:`symbolic.narx.network`). The learner calls its C driver on its own
+        buffers only, so one instance serves every learner.
+    """
+    return _stream(tuple(spec.input_lags), tuple(spec.input_delay), tuple(spec.output_lags), int(n_h), activation)
+
+
+@functools.lru_cache(maxsize=16)
+def _stream(input_lags, input_delay, output_lags, n_h, activation):
+    from fmus.codegen import compile_functions
+    from symbolic.narx.network import narx_online_stream_function
+
+    f = narx_online_stream_function(input_lags, input_delay, output_lags, n_h, activation)
+    return compile_functions({"stream": f}, f"narx_online_stream_{activation}")["stream"]
+
+
+class OnlineLearner:
+    """Per-sample on-line learning of a NARX estimator through compiled C.
+
+    Parameters
+    ----------
+    estimator : cosim.identification.narx.NARX
+        With ``method="online"``. An unfitted one needs ``scaling="none"`` and is set up
+        here (initial weights from its ``random_state``); a fitted one continues from its
+        weights and, after ``fit``/``partial_fit``, from its last samples.
+    n_inputs, n_outputs : int
+        Exogenous and output channels.
+    offset, scale : array_like, shape (n_inputs + n_outputs,), optional
+        Map of a sample ``[u, y]`` to the network's scaled units, ``(sample - offset) / scale``;
+        default: the estimator's own scaling (samples in the estimator's raw units). With
+        other values the estimator's scaling must be the identity (``scaling="none"``), and
+        the estimator then works in the scaled units.
+    capacity : int
+        Initial number of samples the uncommitted segment holds (it grows if needed).
+
+    Attributes
+    ----------
+    k0 : int
+        Samples needed before the first estimate (the regressor's largest lag).
+    diverged : bool
+        Learning stopped because the weights diverged.
+    n_pending : int
+        Estimates made since the last :meth:`commit`.
+    """
+
+    def __init__(self, estimator, n_inputs: int, n_outputs: int, *, offset=None, scale=None, capacity: int = 100):
+        if (offset is None) != (scale is None):
+            raise ValueError("offset and scale must be given together")
+        if not isinstance(capacity, (int, np.integer)) or isinstance(capacity, bool) or capacity < 1:
+            raise ValueError(f"capacity must be an int >= 1, got {capacity!r}")
+        n_s = int(n_inputs) + int(n_outputs)
+        if offset is not None:
+            off = np.asarray(offset, dtype=float).ravel()
+            sc = np.asarray(scale, dtype=float).ravel()
+            if off.shape != (n_s,) or sc.shape != (n_s,):
+                raise ValueError(f"offset and scale must have n_inputs + n_outputs = {n_s} values, "
+                                 f"got {off.shape} and {sc.shape}")
+            if not (np.all(np.isfinite(off)) and np.all(np.isfinite(sc)) and np.all(sc > 0)):
+                raise ValueError(f"offset must be finite and scale finite and > 0, got offset={off}, scale={sc}")
+        state = estimator.start_online(n_inputs, n_outputs)
+        self.estimator = estimator
+        spec = estimator.spec_
+        n_u, n_y = spec.n_inputs, spec.n_outputs
+        est_off = np.concatenate([estimator.input_offset_, estimator.output_offset_])
+        est_sc = np.concatenate([estimator.input_scale_, estimator.output_scale_])
+        if offset is None:
+            off, sc = est_off, est_sc
+        elif np.any(est_off != 0.0) or np.any(est_sc != 1.0):
+            raise ValueError("a learner with its own offset and scale needs an estimator whose scaling is "
+                             f"the identity (scaling='none'), got offsets {est_off} and scales {est_sc}")
+        self._off, self._sc = off, sc
+        self._est_off, self._est_sc = est_off, est_sc
+        self.n_inputs, self.n_outputs = n_u, n_y
+        self.k0 = k0 = spec.max_lag
+        n_x, n_h = spec.n_features, state["weights"]["W1"].shape[0]
+        self._shape = (n_x, n_h, n_y)
+        self.diverged = state["diverged"]
+        self._diverged_here = False
+        self._rate = float(estimator.learning_rate)
+        n_s = n_u + n_y
+        stream = compile_online_stream(spec, n_h, estimator.activation)
+        self._n_w = stream.in_sizes[0]
+        # fixed buffers; the weights and the delay line each have two, used in turn as input and output
+        self._wbuf = (fann.flatten(state["weights"]), np.empty(self._n_w))
+        self._lines = (np.zeros(k0 * n_s), np.zeros(k0 * n_s))  # [scaled(k-1), .., scaled(k-k0)]
+        self._seen = 0
+        if state["history"] is not None:
+            hist = np.hstack(state["history"])  # estimator raw units, oldest first
+            m = min(len(hist), k0)
+            for j in range(m):
+                self._lines[0][j * n_s : (j + 1) * n_s] = (hist[len(hist) - 1 - j] - est_off) / est_sc
+            self._seen = m
+        self._sample = np.empty(n_s)
+        self._gamma = np.array([self._rate if self._seen >= k0 else 0.0])  # no learning while the line fills
+        self._yhat, self._yout, self._scaled, self._ok = np.empty(n_y), np.empty(n_y), np.empty(n_s), np.empty(1)
+        consts = (off.copy(), sc.copy(), self._gamma, np.array([float(estimator.divergence_limit)]))
+        self._consts = consts
+        self._calls = [[stream.bind((self._wbuf[a], self._lines[b], self._sample, *consts),
+                              (self._yhat, self._yout, self._wbuf[1 - a], self._lines[1 - b], self._scaled, self._ok))
+                        for b in (0, 1)] for a in (0, 1)]
+        self._a = 0  # self._wbuf[self._a] holds the current weights, self._lines[self._b] the line
+        self._b = 0
+        self._E = np.empty((capacity, n_y))
+        self._T = np.empty((capacity, n_y))
+        self._m = 0
+        self._ysc, self._yoff = sc[n_u:], off[n_u:]
+
+    @property
+    def n_pending(self) -> int:
+        return self._m
+
+    def learn(self, sample) -> np.ndarray | None:
+        """Estimate, then identify, on one sample.
+
+        Parameters
+        ----------
+        sample : ndarray, shape (n_inputs + n_outputs,)
+            The measured ``[u(k), y(k)]`` (units of ``offset``/``scale``).
+
+        Returns
+        -------
+        ndarray of shape (n_outputs,) or None
+            The estimate ``y_hat(k)`` made before the update, in the units of ``y`` (NaN once
+            diverged; a buffer overwritten by the next call), or ``None`` while the delay
+            line fills (the first ``k0`` samples).
+        """
+        self._sample[:] = sample
+        a, b = self._a, self._b
+        self._calls[a][b]()
+        self._b = 1 - b
+        if self._seen < self.k0:
+            self._seen += 1
+            if self._seen == self.k0:
+                self._gamma[0] = self._rate
+            return None
+        i = self._m
+        if i == len(self._E):
+            self._E = np.concatenate([self._E, np.empty_like(self._E)])
+            self._T = np.concatenate([self._T, np.empty_like(self._T)])
+        self._m = i + 1
+        self._T[i] = self._scaled[self.n_inputs:]
+        if self.diverged:
+            self._E[i] = np.nan
+            self._yout[:] = np.nan
+            return self._yout
+        self._E[i] = self._yhat
+        if self._ok[0] == self._n_w:  # every weight finite and within the divergence limit
+            self._a = 1 - a
+        else:
+            self._diverge()
+        return self._yout
+
+    def _diverge(self) -> None:
+        past = self._lines[1 - self._b]  # the line the last call read
+        if not (np.all(np.isfinite(self._scaled)) and np.all(np.isfinite(past))):
+            raise ValueError(f"the on-line learner got a non-finite sample: {self._sample.tolist()} "
+                             f"(scaled {self._scaled.tolist()}; past samples {past.tolist()})")
+        self.diverged = True
+        self._diverged_here = True
+        self._gamma[0] = 0.0  # learning stops; the line still advances for the history
+
+    def weights(self) -> dict[str, np.ndarray]:
+        """The current weights (scaled units), as a dict of fresh arrays."""
+        return fann.unflatten(self._wbuf[self._a], *self._shape)
+
+    def pending(self) -> tuple[np.ndarray, np.ndarray]:
+        """Estimates and targets since the last commit, in the units of ``y`` (fresh arrays)."""
+        m = self._m
+        return (self._yoff + self._ysc * self._E[:m], self._yoff + self._ysc * self._T[:m])
+
+    def _history(self) -> np.ndarray:
+        """The last ``min(k0, samples seen)`` samples, oldest first, in the estimator's raw units."""
+        n, n_s = min(self._seen, self.k0), self.n_inputs + self.n_outputs
+        rows = self._lines[self._b][: n * n_s].reshape(n, n_s)[::-1]
+        return rows * self._est_sc + self._est_off
+
+    def commit(self) -> tuple[np.ndarray, np.ndarray]:
+        """Write the segment since the last commit into the estimator, as ``partial_fit`` over it would.
+
+        Returns
+        -------
+        (estimates, targets) : ndarrays, shape (n, n_outputs)
+            Of the committed segment, in the units of ``y``.
+        """
+        m, n_u = self._m, self.n_inputs
+        est, tgt = self.pending()
+        hist = self._history()
+        weights = None if self._diverged_here else self.weights()
+        targets = self._T[:m] * self._est_sc[n_u:] + self._est_off[n_u:]
+        self.estimator.record_online(weights, self._E[:m], targets, (hist[:, :n_u], hist[:, n_u:]))
+        self._m = 0
+        self._diverged_here = False
+        return est, tgt

@@ -1,0 +1,113 @@
+"""Blocks written in Python: :class:`PythonBlock` (python-control's ``f(t, x, u, params)``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from cosim.runtime.blocks.base import Block, Status, StepDiscarded
+
+__all__ = ["PythonBlock"]
+
+
+class PythonBlock(Block):
+    """A block defined by Python functions, in python-control's ``f(t, x, u, params)`` style.
+
+    Parameters
+    ----------
+    name : str
+        Block name.
+    outfcn : callable
+        ``outfcn(t, x, u, params) -> y``: outputs (flat, in output port order) from time (s),
+        state ``x`` and flat inputs ``u`` (input port order).
+    updfcn : callable, optional
+        ``updfcn(t, x, u, params)``: the state derivative ``dx/dt`` (``kind="continuous"``,
+        integrated by RK4 with ``substeps`` stages per block step) or the next state
+        (``kind="discrete"``, applied once per block step). It may raise
+        :class:`StepDiscarded` to reject a step (the block then returns DISCARD, state unchanged).
+    inputs, outputs : sequence of Port or str
+    x0 : array_like, optional
+        Initial state (default: no state).
+    params : dict, optional
+        Passed unchanged to the functions.
+    kind : {"continuous", "discrete"}
+    substeps : int
+        RK4 stages per block step (continuous only).
+    feedthrough : bool or mapping
+        Declared direct feedthrough (see :class:`Block`); default ``True``.
+    rate : int
+        Multiple of the base step.
+    """
+
+    can_rollback = True
+
+    def __init__(self, name: str, *, outfcn: Callable, updfcn: Callable | None = None,
+                 inputs: Sequence = (), outputs: Sequence = (), x0=None, params: dict | None = None,
+                 kind: str = "continuous", substeps: int = 1,
+                 feedthrough: bool | Mapping[str, Iterable[str]] = True, rate: int = 1):
+        super().__init__(name, inputs, outputs, feedthrough=feedthrough, rate=rate)
+        if not callable(outfcn):
+            raise ValueError(f"block {name!r}: outfcn must be callable, got {outfcn!r}")
+        if updfcn is not None and not callable(updfcn):
+            raise ValueError(f"block {name!r}: updfcn must be callable or None, got {updfcn!r}")
+        if kind not in ("continuous", "discrete"):
+            raise ValueError(f"block {name!r}: kind must be 'continuous' or 'discrete', got {kind!r}")
+        if not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"block {name!r}: substeps must be an integer >= 1, got {substeps!r}")
+        self.x0 = np.zeros(0) if x0 is None else np.array(x0, dtype=float).ravel()
+        if self.x0.size and updfcn is None:
+            raise ValueError(f"block {name!r}: a state x0 of size {self.x0.size} needs an updfcn")
+        self.outfcn, self.updfcn = outfcn, updfcn
+        self.params = {} if params is None else dict(params)
+        self.kind, self.substeps = kind, substeps
+        self.x = self.x0.copy()
+        self._saved = self.x0.copy()
+
+    def _out(self, t):
+        y = self.outfcn(t, self.x, self.u, self.params)
+        self.y[:] = y
+
+    def setup(self, t0, h, n_steps):
+        self.x = self.x0.copy()
+        self._reset_inputs()
+        y = np.asarray(self.outfcn(t0, self.x, self.u, self.params), dtype=float).ravel()
+        if y.shape != (self.n_y,):
+            raise ValueError(f"block {self.name!r}: outfcn returned {y.shape[0]} values, "
+                             f"expected {self.n_y} (outputs {[p.name for p in self.outputs]})")
+        self.y[:] = y
+
+    def evaluate(self, t):
+        self._out(t)
+
+    def step(self, t, h):
+        if self.updfcn is not None:
+            f, u, p = self.updfcn, self.u, self.params
+            try:
+                if self.kind == "discrete":
+                    x = np.asarray(f(t, self.x, u, p), dtype=float)
+                else:
+                    x = self.x
+                    n = self.substeps
+                    dt = h / n
+                    for j in range(n):
+                        tj = t + j * dt
+                        k1 = f(tj, x, u, p)
+                        k2 = f(tj + 0.5 * dt, x + 0.5 * dt * k1, u, p)
+                        k3 = f(tj + 0.5 * dt, x + 0.5 * dt * k2, u, p)
+                        k4 = f(tj + dt, x + dt * k3, u, p)
+                        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            except StepDiscarded:
+                return Status.DISCARD
+            if x.shape != self.x.shape:
+                raise ValueError(f"block {self.name!r}: updfcn returned a state of shape {x.shape}, "
+                                 f"expected {self.x.shape}")
+            self.x = x
+        self._out(t + h)
+        return Status.OK
+
+    def save(self):
+        self._saved = self.x.copy()
+
+    def restore(self):
+        self.x = self._saved.copy()

@@ -1,0 +1,259 @@
+"""Recorded signals of a run: a table (numpy structured array), CSV, plots and the run summary."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from cosim.io.datafiles import save_figure
+
+__all__ = ["Results", "tracking_rms", "snr_db"]
+
+
+def tracking_rms(reference, measured, axis: int = 0) -> np.ndarray:
+    """Root-mean-square tracking error ``sqrt(mean((reference - measured)^2))`` per column.
+
+    Parameters
+    ----------
+    reference, measured : array_like, shape (N,) or (N, m)
+        Same shape, same unit.
+
+    Returns
+    -------
+    numpy.ndarray
+        RMS error per column (unit of the inputs).
+    """
+    r, m = np.asarray(reference, dtype=float), np.asarray(measured, dtype=float)
+    if r.shape != m.shape or r.size == 0:
+        raise ValueError(f"reference and measured must have the same non-empty shape, got {r.shape} and {m.shape}")
+    return np.sqrt(np.mean((r - m) ** 2, axis=axis))
+
+
+def snr_db(target, estimate) -> np.ndarray:
+    """Signal-to-noise ratio of an estimate per column, Eq. (6) of the 6-PGK paper, in dB.
+
+    The implementation is :func:`cosim.identification.metrics.snr`; ``target`` and ``estimate`` have shape
+    (N,) or (N, m).
+    """
+    from cosim.identification.metrics import snr
+
+    return snr(target, estimate)
+
+
+class Results:
+    """Signals recorded by :meth:`cosim.runtime.system.System.run`.
+
+    Parameters
+    ----------
+    time : numpy.ndarray, shape (N,)
+        Communication points ``t0 + k*h`` (s).
+    data : numpy.ndarray, shape (N, n_columns)
+        Scalar columns in the order of ``columns``.
+    columns : sequence of (str, str, int)
+        ``(signal name, unit, size)``; a signal of size ``n > 1`` spans ``n`` columns named
+        ``"<signal>[i]"``, ``i = 0..n-1``.
+    info : dict, optional
+        Run information (``t0``, ``h``, ``n_steps``, ``wall_time_s``, ``block_time_s``, ...).
+
+    Examples
+    --------
+    >>> r = Results(np.array([0.0, 0.1]), np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]),
+    ...             [("a.y", "m", 1), ("b.v", "N", 2)])
+    >>> r["b.v"].tolist()
+    [[2.0, 3.0], [5.0, 6.0]]
+    >>> r.table.dtype.names
+    ('time', 'a.y', 'b.v[0]', 'b.v[1]')
+    """
+
+    def __init__(self, time, data, columns: Sequence[tuple[str, str, int]], info: dict | None = None):
+        self.time = np.asarray(time, dtype=float)
+        self.data = np.asarray(data, dtype=float)
+        self.signals = [(str(n), u if isinstance(u, tuple) else str(u), int(s)) for n, u, s in columns]
+        width = sum(s for _, _, s in self.signals)
+        if self.data.shape != (self.time.size, width):
+            raise ValueError(f"data must have shape ({self.time.size}, {width}), got {self.data.shape}")
+        self.info = dict(info or {})
+        self._slices, off = {}, 0
+        for n, _, s in self.signals:
+            self._slices[n] = (slice(off, off + s), s)
+            off += s
+
+    @property
+    def column_names(self) -> list[str]:
+        """Scalar column names (``"time"`` excluded)."""
+        return [n if s == 1 else f"{n}[{i}]" for n, _, s in self.signals for i in range(s)]
+
+    @property
+    def units(self) -> dict[str, str]:
+        """Unit per signal name."""
+        return {n: u for n, u, _ in self.signals}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name == "time":
+            return self.time
+        try:
+            sl, s = self._slices[name]
+        except KeyError:
+            raise KeyError(f"no recorded signal {name!r}; recorded are {list(self._slices)}") from None
+        col = self.data[:, sl]
+        return col[:, 0] if s == 1 else col
+
+    def __contains__(self, name) -> bool:
+        return name == "time" or name in self._slices
+
+    def __len__(self) -> int:
+        return self.time.size
+
+    @property
+    def table(self) -> np.ndarray:
+        """The results as a numpy structured array (``pandas.DataFrame(results.table)`` works)."""
+        names = ["time"] + self.column_names
+        arr = np.empty(self.time.size, dtype=[(n, "f8") for n in names])
+        arr["time"] = self.time
+        for j, n in enumerate(names[1:]):
+            arr[n] = self.data[:, j]
+        return arr
+
+    # -- files ----------------------------------------------------------------------------------
+    def to_csv(self, path, *, every: int = 1) -> Path:
+        """Write ``time [s]`` and every column (header ``name [unit]``) to a CSV file.
+
+        ``every`` keeps one row in ``every`` (e.g. 10: a 1 kHz run written at 100 Hz), the last
+        row always included.
+        """
+        if not isinstance(every, int) or every < 1:
+            raise ValueError(f"every must be an integer >= 1, got {every!r}")
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        header = ["time [s]"]
+        for n, u, s in self.signals:
+            for i in range(s):
+                base = n if s == 1 else f"{n}[{i}]"
+                ui = u[i] if isinstance(u, tuple) else u
+                header.append(f"{base} [{ui}]" if ui else base)
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(header)
+            rows = list(range(0, len(self.time), every))
+            if rows and rows[-1] != len(self.time) - 1:
+                rows.append(len(self.time) - 1)
+            for i in rows:
+                w.writerow([repr(float(self.time[i]))] + [repr(float(v)) for v in self.data[i]])
+        return path
+
+    @classmethod
+    def from_csv(cls, path) -> Results:
+        """Read a file written by :meth:`to_csv`."""
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+        if not rows or not rows[0] or not rows[0][0].startswith("time"):
+            raise ValueError(f"{str(path)!r} is not a results CSV (first header must be 'time [s]')")
+        header, body = rows[0][1:], np.array(rows[1:], dtype=float).reshape(-1, len(rows[0]))
+        signals = []
+        for h in header:
+            name, unit = (h.rsplit(" [", 1) + [""])[:2]
+            unit = unit[:-1] if unit.endswith("]") else unit
+            base = name.split("[")[0] if name.endswith("]") else name
+            if signals and signals[-1][0] == base and name.endswith("]"):
+                signals[-1][1].append(unit)
+                signals[-1][2] += 1
+            else:
+                signals.append([base, [unit], 1])
+        out = []
+        for base, units, size in signals:
+            out.append((base, units[0] if len(set(units)) == 1 else tuple(units), size))
+        return cls(body[:, 0], body[:, 1:], out)
+
+    # -- summary --------------------------------------------------------------------------------
+    def summary(self, *, tracking: dict | None = None, snr: dict | None = None) -> dict:
+        """Run statistics: steps, simulated and wall time, real-time factor, us per macro step, per block.
+
+        Parameters
+        ----------
+        tracking : dict, optional
+            ``label -> (reference signal, measured signal)``: adds the tracking RMS error per
+            column (unit of the signals) under ``"tracking_rms"``.
+        snr : dict, optional
+            ``label -> (target signal, estimate signal)``: adds the SNR per column, Eq. (6) of
+            the 6-PGK paper (dB), and its mean over the columns (SNR_med) under ``"snr_db"``.
+        """
+        n = max(len(self) - 1, 0)
+        wall = float(self.info.get("wall_time_s", float("nan")))
+        sim = float(self.time[-1] - self.time[0]) if len(self) else 0.0
+        out = {
+            "completed": bool(self.info.get("completed", True)),
+            "method": self.info.get("method"),
+            "macro_step_s": self.info.get("h"),
+            "steps": n,
+            "simulated_time_s": sim,
+            "wall_time_s": wall,
+            "real_time_factor": sim / wall if wall > 0 else float("nan"),
+            "us_per_step": 1e6 * wall / n if n else float("nan"),
+            "warnings": self.info.get("warnings", 0),
+        }
+        bt = self.info.get("block_time_s")
+        if bt:
+            out["us_per_step_by_block"] = {k: 1e6 * v / n if n else float("nan") for k, v in bt.items()}
+        if tracking:
+            out["tracking_rms"] = {label: np.atleast_1d(tracking_rms(self[r], self[m])).tolist()
+                                   for label, (r, m) in tracking.items()}
+        if snr:
+            out["snr_db"] = {}
+            for label, (target, estimate) in snr.items():
+                v = np.atleast_1d(snr_db(self[target], self[estimate]))
+                out["snr_db"][label] = {"per_channel": v.tolist(), "med": float(np.mean(v))}
+        return out
+
+    # -- plots ----------------------------------------------------------------------------------
+    def plot(self, path, signals: Sequence[str], *, reference: Sequence[str | None] | None = None,
+             title: str | None = None) -> Path:
+        """Plot signals against time into a PNG file, one panel per signal.
+
+        Parameters
+        ----------
+        path : path-like
+            Output PNG.
+        signals : sequence of str
+            Recorded signal names.
+        reference : sequence of str or None, optional
+            Per panel, a signal drawn dashed on top (e.g. the reference trajectory).
+        """
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        signals = list(signals)
+        if not signals:
+            raise ValueError("signals must name at least one recorded signal")
+        reference = list(reference) if reference is not None else [None] * len(signals)
+        if len(reference) != len(signals):
+            raise ValueError(f"reference must have one entry per signal ({len(signals)}), got {len(reference)}")
+        for s in signals + [r for r in reference if r]:
+            if s not in self:
+                raise KeyError(f"no recorded signal {s!r}; recorded are {list(self._slices)}")
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig, axes = plt.subplots(len(signals), 1, figsize=(8, 2.2 * len(signals)), sharex=True, squeeze=False)
+        for ax, s, r in zip(axes[:, 0], signals, reference):
+            y = self[s]
+            ax.plot(self.time, y, lw=1.0)
+            if r:
+                ax.plot(self.time, self[r], "k--", lw=0.8)
+            unit = self.units[s]
+            unit = ", ".join(dict.fromkeys(unit)) if isinstance(unit, tuple) else unit
+            ax.set_ylabel(f"{s}\n[{unit}]" if unit else s, fontsize=8)
+            ax.grid(True, alpha=0.3)
+        axes[-1, 0].set_xlabel("time [s]")
+        if title:
+            fig.suptitle(title)
+        fig.tight_layout()
+        save_figure(fig, path, dpi=110)
+        return path
+
+    def __repr__(self):
+        return f"Results({len(self)} rows, signals={[n for n, _, _ in self.signals]})"
+

@@ -1,0 +1,168 @@
+"""The two 6-PGK FMUs, ``PGK6_Plant`` and ``PGK6_InverseDynamics``, as :class:`~fmus.model.FmuModel` objects.
+
+Both are built from the named casadi Functions of :class:`symbolic.pgk6.Robot` (any robot TOML):
+the geometry is fixed at build time, the payload mass and the actuator friction are tunable
+parameters (``payload_mass`` [kg], ``viscous_i`` [N s/m], ``coulomb_i`` [N], i = 1..6).
+
+``PGK6_Plant``
+    states ``pose_*`` (q_p = [X, Y, Z, psi, phi, theta], m / rad) and ``vel_*`` (q_p_dot), both also
+    outputs; inputs the motor forces ``Qm_1..Qm_6`` [N]; outputs the actuator positions ``q_i`` [m]
+    and velocities ``q_dot_i`` [m/s] (eq. (1) and eq. (2)), ``energy`` = T + V, ``kinetic_energy``
+    T and ``potential_energy`` V [J]. Written in platform coordinates (forward dynamics), so q is a
+    function of q_p and the closed chains cannot drift apart. The workspace test b^2 - c >= 0 per
+    leg (eq. (1)) is the validity hook: a pose outside is an FMI error naming the leg.
+``PGK6_InverseDynamics``
+    no states, direct feedthrough; inputs ``pose_*``, ``vel_*``, ``acc_*``; outputs ``Qm_1..Qm_6``
+    [N] (eqs. (1)-(4)) and ``q_1..q_6`` [m].
+
+>>> from fmus.models.pgk6 import build_pgk6_fmus
+>>> paths = build_pgk6_fmus()                      # doctest: +SKIP
+>>> sorted(paths)                                   # doctest: +SKIP
+['PGK6_InverseDynamics_fmi2', 'PGK6_InverseDynamics_fmi3', 'PGK6_Plant_fmi2', 'PGK6_Plant_fmi3']
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from fmus.build import build_fmus
+from fmus.model import FmuModel, SolverDefaults
+from fmus.variables import Signal
+
+__all__ = ["plant_model", "inverse_dynamics_model", "build_pgk6_fmus", "POSE_SIGNALS", "PARAMETER_NAMES"]
+
+POSE_SIGNALS = ("X", "Y", "Z", "psi", "phi", "theta")
+_POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
+PARAMETER_NAMES = ("payload_mass",) + tuple(f"viscous_{i}" for i in range(1, 7)) + \
+    tuple(f"coulomb_{i}" for i in range(1, 7))
+_MAX_FORCE = 1.0e5      # N, a generous sanity bound on the motor-force inputs
+_MAX_PAYLOAD = 1.0e3    # kg
+
+
+def _robot(robot):
+    if robot is None:
+        from symbolic.pgk6 import Robot
+
+        return Robot.default()
+    if not hasattr(robot, "functions") or not hasattr(robot, "params"):
+        raise ValueError(f"robot must be a symbolic.pgk6.Robot or None, got {type(robot).__name__}")
+    return robot
+
+
+def _parameter_signals(params) -> tuple[Signal, ...]:
+    sig = [Signal("payload_mass", "kg", float(params.payload_mass), 0.0, _MAX_PAYLOAD, "payload mass mp")]
+    sig += [Signal(f"viscous_{i + 1}", "N.s/m", float(params.viscous[i]), 0.0, 1.0e6,
+                   f"viscous friction of actuator {i + 1}") for i in range(6)]
+    sig += [Signal(f"coulomb_{i + 1}", "N", float(params.coulomb[i]), 0.0, 1.0e6,
+                   f"Coulomb friction of actuator {i + 1} (smoothed by tanh(q_dot / v_eps))") for i in range(6)]
+    return tuple(sig)
+
+
+def _pose_signals(prefix: str, start, derivative: int, what: str) -> tuple[Signal, ...]:
+    units = {0: _POSE_UNITS, 1: ("m/s",) * 3 + ("rad/s",) * 3, 2: ("m/s2",) * 3 + ("rad/s2",) * 3}[derivative]
+    return tuple(Signal(f"{prefix}_{n}", u, float(start[i]), description=f"{what} {n}")
+                 for i, (n, u) in enumerate(zip(POSE_SIGNALS, units)))
+
+
+def _workspace(fn_in_out, pose):
+    b, c = fn_in_out(pose)
+    return b * b - c
+
+
+def plant_model(robot=None, solver: SolverDefaults | None = None) -> FmuModel:
+    """``PGK6_Plant``: forward dynamics in platform coordinates (see the module docstring).
+
+    Start values: the home pose of the robot TOML at rest, and the motor forces that hold the
+    platform there (inverse dynamics at the home pose with zero velocity and acceleration) raised
+    by 2 %, so that the golden run is a gentle upward motion.
+    """
+    robot = _robot(robot)
+    fns = robot.functions
+    prm = robot.params
+    home = np.asarray(prm.home_pose, dtype=float)
+    hold = np.asarray(robot.inverse_dynamics(home, np.zeros(6), np.zeros(6)), dtype=float).ravel()
+    x, u, p = ca.SX.sym("x", 12), ca.SX.sym("u", 6), ca.SX.sym("p", 13)
+    pose, vel = x[:6], x[6:]
+    mp, visc, coul = p[0], p[1:7], p[7:13]
+    acc = fns["forward_dynamics"](pose, vel, u, mp, visc, coul)
+    q, q_dot = fns["actuators"](pose, vel)
+    T, V = fns["energy"](pose, vel, mp)
+    f = ca.Function("pgk6_plant_f", [x, u, p], [ca.vertcat(vel, acc)])
+    g = ca.Function("pgk6_plant_g", [x, u, p], [ca.vertcat(q, q_dot, T + V, T, V)])
+    valid = ca.Function("pgk6_plant_valid", [x, u, p], [_workspace(fns["in_out"], pose)])
+    states = _pose_signals("pose", home, 0, "platform pose") + _pose_signals("vel", np.zeros(6), 1, "platform velocity")
+    inputs = tuple(Signal(f"Qm_{i + 1}", "N", float(1.02 * hold[i]), -_MAX_FORCE, _MAX_FORCE,
+                          f"motor force of actuator {i + 1} along its rail") for i in range(6))
+    outputs = tuple(Signal(f"q_{i + 1}", "m", description=f"slider displacement of actuator {i + 1} (eq. 1)")
+                    for i in range(6))
+    outputs += tuple(Signal(f"q_dot_{i + 1}", "m/s", description=f"slider velocity of actuator {i + 1} (eq. 2)")
+                     for i in range(6))
+    outputs += (Signal("energy", "J", description="total mechanical energy T + V"),
+                Signal("kinetic_energy", "J", description="kinetic energy T"),
+                Signal("potential_energy", "J", description="potential energy V"))
+    return FmuModel(
+        name="PGK6_Plant",
+        f=f, g=g, valid=valid,
+        valid_labels=tuple(f"leg {i + 1} b^2 - c" for i in range(6)),
+        valid_message="pose outside the workspace (eq. (1): a leg cannot reach it)",
+        states=states, inputs=inputs, parameters=_parameter_signals(prm), outputs=outputs,
+        state_outputs=tuple(s.name for s in states),
+        solver=solver or SolverDefaults(),
+        description=f"6-PGK parallel robot plant ({prm.name}): platform pose and velocity driven by six motor forces",
+        default_experiment=(0.0, 0.2, 1e-3),
+    )
+
+
+def inverse_dynamics_model(robot=None) -> FmuModel:
+    """``PGK6_InverseDynamics``: motor forces from pose, velocity and acceleration (eqs. (1)-(4))."""
+    robot = _robot(robot)
+    fns = robot.functions
+    prm = robot.params
+    home = np.asarray(prm.home_pose, dtype=float)
+    x, u, p = ca.SX.sym("x", 0), ca.SX.sym("u", 18), ca.SX.sym("p", 13)
+    pose, vel, acc = u[:6], u[6:12], u[12:18]
+    mp, visc, coul = p[0], p[1:7], p[7:13]
+    Qm = fns["inverse_dynamics"](pose, vel, acc, mp, visc, coul)
+    q = fns["ik"](pose)
+    g = ca.Function("pgk6_id_g", [x, u, p], [ca.vertcat(Qm, q)])
+    valid = ca.Function("pgk6_id_valid", [x, u, p], [_workspace(fns["in_out"], pose)])
+    inputs = (_pose_signals("pose", home, 0, "platform pose") + _pose_signals("vel", np.zeros(6), 1, "platform velocity")
+              + _pose_signals("acc", np.zeros(6), 2, "platform acceleration"))
+    outputs = tuple(Signal(f"Qm_{i + 1}", "N", description=f"motor force of actuator {i + 1} (eqs. 1-4)")
+                    for i in range(6))
+    outputs += tuple(Signal(f"q_{i + 1}", "m", description=f"slider displacement of actuator {i + 1} (eq. 1)")
+                     for i in range(6))
+    return FmuModel(
+        name="PGK6_InverseDynamics",
+        g=g, valid=valid,
+        valid_labels=tuple(f"leg {i + 1} b^2 - c" for i in range(6)),
+        valid_message="pose outside the workspace (eq. (1): a leg cannot reach it)",
+        inputs=inputs, parameters=_parameter_signals(prm), outputs=outputs,
+        description=f"6-PGK parallel robot inverse dynamics ({prm.name}): motor forces from the platform motion",
+        default_experiment=(0.0, 0.01, 1e-3),
+    )
+
+
+def build_pgk6_fmus(robot=None, fmi_versions=(2, 3), out_dir=None) -> dict:
+    """Build (cached) ``PGK6_Plant`` and ``PGK6_InverseDynamics`` for each FMI version.
+
+    Parameters
+    ----------
+    robot : symbolic.pgk6.Robot, optional
+        The robot (any TOML via ``Robot.from_toml``); the shipped PGK-A by default.
+    fmi_versions : iterable of {2, 3}
+        FMI major versions to build.
+    out_dir : path, optional
+        Copy the ``.fmu`` files and their golden ``_ref.csv`` there.
+
+    Returns
+    -------
+    dict
+        ``{"PGK6_Plant_fmi2": Path, "PGK6_InverseDynamics_fmi2": Path, ...}``.
+    """
+    robot = _robot(robot)
+    paths = {}
+    paths.update(build_fmus(plant_model(robot), fmi_versions, out_dir))
+    paths.update(build_fmus(inverse_dynamics_model(robot), fmi_versions, out_dir))
+    return paths
