@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cosim.cli import identify
-from cosim.io.datafiles import write_csv, write_npz
+from cosim.io import write_csv, write_npz
 from cosim.identification.narx import NARX
 from cosim.identification.onnx import load_onnx
 

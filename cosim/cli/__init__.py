@@ -29,7 +29,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _headless_plots() -> None:
+    """The command writes figures to files: use matplotlib's Agg backend unless the user chose one."""
+    import os
+
+    if not os.environ.get("MPLBACKEND"):
+        import matplotlib
+
+        matplotlib.use("Agg")
+
+
 def main(argv: list[str] | None = None) -> int:
+    _headless_plots()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

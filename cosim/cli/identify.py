@@ -169,7 +169,7 @@ def _split(text: str, what: str) -> list[str]:
 
 def run_identify(args) -> int:
     """Train, validate, export; write everything through a temporary folder (no partial files on error)."""
-    from cosim.io.datafiles import read_table
+    from cosim.io import read_table
     from cosim.identification.metrics import side_by_side
     from cosim.identification.narx import NARX
     from cosim.identification.onnx import export_onnx, load_onnx

@@ -139,11 +139,7 @@ def _print_summary(result) -> None:
 
 
 def _plot_experiment(exp, path: Path) -> Path:
-    import matplotlib
-
-    from cosim.io.datafiles import save_figure
-
-    matplotlib.use("Agg")
+    from cosim.io import save_figure
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(5, 1, figsize=(9, 9), sharex=True)

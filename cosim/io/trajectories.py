@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.io.datafiles import read_table, save_figure, write_csv, write_npz
+from cosim.io import read_table, save_figure, write_csv, write_npz
 from symbolic.conventions import POSE_NAMES, POSE_UNITS
 from symbolic.pgk6.trajectories import Trajectory
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.io.datafiles import save_figure
+from cosim.io import save_figure
 
 __all__ = ["Results", "tracking_rms", "snr_db"]
 
@@ -221,9 +221,6 @@ class Results:
         reference : sequence of str or None, optional
             Per panel, a signal drawn dashed on top (e.g. the reference trajectory).
         """
-        import matplotlib
-
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
         signals = list(signals)

@@ -76,7 +76,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.identification import metrics
-from cosim.io.datafiles import (
+from cosim.io import (
     atomic_write_bytes,
     read_table,
     save_figure,
@@ -578,9 +578,6 @@ def _markdown(result: PAMIdentification, experiment: PAMExperiment | None) -> st
 
 
 def _plot(result: PAMIdentification, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex="col")

@@ -28,7 +28,7 @@ import numpy as np
 
 from cosim.runtime.blocks import FMUBlock, Port, PythonBlock, TableSource
 from cosim.control.pd import POSE_UNITS, VEL_UNITS, design_pd, pd_block
-from cosim.io.datafiles import save_figure
+from cosim.io import save_figure
 from cosim.io.outputs import output_dir, write_json, write_markdown
 from cosim.runtime.system import System
 from cosim.runtime.results import tracking_rms
@@ -343,9 +343,6 @@ def _identification_summary(ident, opts, h):
 
 
 def _plot_identification(ident, out, opts, h):
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     est, tgt = ident.estimates_, ident.targets_
@@ -511,9 +508,6 @@ def model_based_control(out=None, *, robot=None, t_end=None, fmi_version: int = 
 
 
 def _plot_control(out, plots):
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(len(plots), 1, figsize=(8, 2.6 * len(plots)), sharex=True, squeeze=False)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.io.datafiles import save_figure
+from cosim.io import save_figure
 from cosim.identification.study.algorithm import StudyResult
 
 __all__ = ["write_report", "PAPER_TABLES", "PAPER_CHOICES"]
@@ -76,9 +76,6 @@ def _curve(ax_sr, sweep, xlabel, title):
 
 
 def _figures(result: StudyResult, out: Path) -> dict:
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     files = {}

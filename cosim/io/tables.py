@@ -1,4 +1,4 @@
-"""Data files of named signals: CSV with ``name [unit]`` headers, and NPZ, read and written one way.
+"""Tables of named signals, the one data-file dialect: CSV with ``name [unit]`` headers, and NPZ, read and written here.
 
 CSV layout: one header line of ``name [unit]`` fields (``[-]`` for dimensionless), then one row per
 sample, comma-separated, full double precision. NPZ layout: one array per signal name, plus a
@@ -9,41 +9,16 @@ renamed, so an interrupted write never leaves a partial file.
 from __future__ import annotations
 
 import io
-import os
 import re
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_csv", "read_table", "write_npz", "atomic_write_bytes", "save_figure"]
+from cosim.io.outputs import atomic_write_bytes
+
+__all__ = ["write_csv", "read_table", "write_npz"]
 
 _HEADER = re.compile(r"^\s*(?P<name>[^\[\]]+?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
-
-
-def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
-    """Write a matplotlib figure as PNG through a temporary file and a rename, then close it."""
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    try:
-        fig.savefig(buf, format="png", dpi=dpi)
-    finally:
-        plt.close(fig)
-    return atomic_write_bytes(Path(path), buf.getvalue())
 
 
 def write_csv(path: str | Path, columns: dict[str, np.ndarray], units: dict[str, str] | None = None) -> Path:
