@@ -18,6 +18,8 @@ import casadi as ca
 __all__ = [
     "POSE_NAMES",
     "POSE_UNITS",
+    "VEL_UNITS",
+    "ACC_UNITS",
     "N_LEGS",
     "rotation_matrix",
     "angular_velocity_map",
@@ -28,6 +30,10 @@ __all__ = [
 POSE_NAMES: tuple[str, ...] = ("X", "Y", "Z", "psi", "phi", "theta")
 #: Their SI units.
 POSE_UNITS: tuple[str, ...] = ("m", "m", "m", "rad", "rad", "rad")
+#: Units of the pose rates (the platform twist in pose coordinates).
+VEL_UNITS: tuple[str, ...] = ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s")
+#: Units of the second derivatives of the pose (``m/s2`` is the FMI / UCUM spelling of m/s^2).
+ACC_UNITS: tuple[str, ...] = ("m/s2", "m/s2", "m/s2", "rad/s2", "rad/s2", "rad/s2")
 #: Number of legs (actuated sliders).
 N_LEGS = 6
 
