@@ -20,6 +20,20 @@ eq. (7): ``[X(k-1) .. theta(k-1), .., X(k-n_qp) .. theta(k-n_qp), Qm1(k-1) .. Qm
 Qm1(k-n_Q) .. Qm6(k-n_Q)]``; the target is eq. (8): ``[Qm1(k) .. Qm6(k)]``.
 
 Rows start at sample ``k0 = max_lag``, the first sample whose whole history is in the data.
+
+Streaming code sees the channels as one stacked sample ``s(m) = [u(m), y(m)]`` per instant and
+gathers the regressor of sample ``k`` as ``x_i = s(k - lag_i)[j_i]`` with ``(lag_i, j_i)`` from
+:attr:`RegressorSpec.sample_columns`; the delay line a streaming predictor carries between
+calls is :attr:`RegressorSpec.state_columns`. Every regressor and delay line in the toolkit
+(numpy, ONNX wrapper, casadi, FMU) is derived from these properties.
+
+Examples
+--------
+>>> spec = RegressorSpec.from_lags(input_lags=[2, 1], output_lags=[1], input_delay=[0, 1])
+>>> spec.feature_names(["X", "Z"], ["Qm"])
+['X(k)', 'X(k-1)', 'Z(k-1)', 'Qm(k-1)']
+>>> spec.sample_columns, spec.max_lag
+([(0, 0), (1, 0), (1, 1), (1, 2)], 1)
 """
 
 from __future__ import annotations
@@ -81,7 +95,7 @@ class RegressorSpec:
     def create(cls, n_inputs: int, n_outputs: int, input_lags=1, output_lags=1, input_delay=1) -> "RegressorSpec":
         """Build and validate a spec from ints or per-channel sequences."""
         if n_inputs < 0 or n_outputs < 1:
-            raise ValueError(f"need n_inputs >= 0 and n_outputs >= 1, got {n_inputs} and {n_outputs}")
+            raise ValueError(f"need >= 1 output channel and n_inputs >= 0, got {n_inputs} inputs and {n_outputs} outputs")
         spec = cls(
             as_channel_ints(input_lags, n_inputs, "input_lags"),
             as_channel_ints(input_delay, n_inputs, "input_delay"),
@@ -92,6 +106,24 @@ class RegressorSpec:
                 f"the regressor is empty: input_lags={list(spec.input_lags)}, output_lags={list(spec.output_lags)}"
             )
         return spec
+
+    @classmethod
+    def from_lags(cls, input_lags, output_lags, input_delay) -> "RegressorSpec":
+        """The spec of per-channel sequences, the channel counts taken from their lengths (as a model dict stores them).
+
+        Raises
+        ------
+        ValueError
+            If ``input_delay`` and ``input_lags`` differ in length, or as :meth:`create`.
+        """
+        try:
+            lags, ylags, delay = list(input_lags), list(output_lags), list(input_delay)
+        except TypeError:
+            raise ValueError(f"input_lags, output_lags and input_delay must be sequences of ints, got "
+                             f"{input_lags!r}, {output_lags!r}, {input_delay!r}") from None
+        if len(delay) != len(lags):
+            raise ValueError(f"input_delay has {len(delay)} entries but input_lags has {len(lags)}")
+        return cls.create(len(lags), len(ylags), lags, ylags, delay)
 
     @classmethod
     def for_data(cls, U, Y, input_lags=1, output_lags=1, input_delay=1):
@@ -135,6 +167,24 @@ class RegressorSpec:
                 if lag <= n:
                     cols.append((c, lag))
         return cols
+
+    @property
+    def sample_columns(self) -> list[tuple[int, int]]:
+        """Each regressor column as ``(lag, j)``: entry ``j`` of the stacked sample ``s(k - lag) = [u, y](k - lag)``."""
+        n_u = self.n_inputs
+        return [(lag, c) for c, lag in self.input_columns] + [(lag, n_u + c) for c, lag in self.output_columns]
+
+    @property
+    def state_columns(self) -> list[tuple[int, int]]:
+        """The delay line of a streaming predictor as ``(lag, j)`` of the stacked sample, in state order.
+
+        At the call for sample ``k`` a predictor receives ``u(k)`` and ``y(k-1)``; it carries every
+        input channel at lags ``1 .. input_history``, then every output channel at lags
+        ``2 .. output_history`` (lag-major; channels with fewer lags keep unused slots).
+        """
+        n_u, n_y = self.n_inputs, self.n_outputs
+        cols = [(lag, c) for lag in range(1, self.input_history + 1) for c in range(n_u)]
+        return cols + [(lag, n_u + c) for lag in range(2, self.output_history + 1) for c in range(n_y)]
 
     @property
     def n_features(self) -> int:
