@@ -3,6 +3,9 @@ divergence handling, persistence, bad inputs, and the casadi network (symbolic/n
 
 from __future__ import annotations
 
+import json
+import re
+
 import numpy as np
 import pytest
 
@@ -41,6 +44,22 @@ def test_per_channel_lags_and_delays():
     assert spec.input_columns == [(0, 0), (1, 2), (1, 3), (1, 4)]
     assert spec.output_columns == [(0, 1), (0, 2)]
     assert spec.max_lag == 4
+
+
+def test_stacked_sample_columns_gather_the_built_regressor():
+    # x_i(k) = s(k - lag_i)[j_i] with s = [u, y]: the streaming view gives the rows of build()
+    spec = RegressorSpec.from_lags([1, 3, 0], [2, 1], [0, 2, 1])
+    rng = np.random.default_rng(4)
+    U, Y = rng.standard_normal((12, 3)), rng.standard_normal((12, 2))
+    S = np.hstack([U, Y])
+    X, _ = spec.build(U, Y)
+    for k in range(spec.max_lag, len(U)):
+        np.testing.assert_array_equal([S[k - lag, j] for lag, j in spec.sample_columns], X[k - spec.max_lag])
+    # the predictor's delay line: inputs at lags 1 .. 4, outputs at lag 2 (u(k), y(k-1) arrive at each call)
+    assert spec.state_columns == [(lag, j) for lag in (1, 2, 3, 4) for j in (0, 1, 2)] + [(2, 3), (2, 4)]
+    assert {c for c in spec.sample_columns if c[0] >= 1 and c[1] < 3 or c[0] >= 2} <= set(spec.state_columns)
+    with pytest.raises(ValueError, match="input_delay has 2 entries but input_lags has 3"):
+        RegressorSpec.from_lags([1, 3, 0], [2, 1], [0, 2])
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -276,8 +295,50 @@ def test_load_errors(tmp_path):
     U, Y = teacher_data(50)
     d = NARX(1, 1, hidden=2, random_state=0).fit(U, Y).to_dict()
     d["W1"] = np.zeros((2, 7))
-    with pytest.raises(ValueError, match="W1 has shape"):
+    with pytest.raises(ValueError, match=r"model dict: field 'W1' has shape \(2, 7\), expected \(n_h, 4\)"):
         NARX.from_dict(d)
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(version=2), r"unsupported model version 2 \(field 'version'\)"),
+    (dict(activation="relu"), r"field 'activation' must be one of \('tanh', 'rbf'\), got 'relu'"),
+    (dict(input_lags=[1, 1.5]), r"field 'input_lags'.*entries must be ints, got 1.5"),
+    (dict(input_delay=[1]), "input_delay has 1 entries but input_lags has 2"),
+    (dict(output_lags=[]), ">= 1 output channel"),
+    (dict(input_scale=[1.0, 0.0]), r"field 'input_scale' must be > 0, got \[1.0, 0.0\]"),
+    (dict(b2=[0.1, float("nan")]), "field 'b2' has non-finite entries"),
+    (dict(b1=[0.0]), r"field 'b1' has shape \(1,\), expected \(2,\)"),
+    (dict(output_names=["p"]), "field 'output_names' must be a list of 2 strings"),
+    (dict(training=[1]), "field 'training' must be a dict"),
+    (dict(training={"diverged": "no"}), "field 'training.diverged' must be true or false"),
+])
+def test_saved_model_schema_names_file_and_field(tmp_path, change, match):
+    U, Y = teacher_data(50)
+    path = NARX(1, 1, hidden=2, random_state=0).fit(U, Y).save(tmp_path / "m.json")
+    d = json.loads(path.read_text())
+    d.update(change)
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=f"model file {re.escape(str(path))}.*" + match):
+        NARX.load(path)
+    npz = NARX(1, 1, hidden=2, random_state=0).fit(U, Y).save(tmp_path / "m.npz")
+    with np.load(npz) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["W2"] = arrays["W2"][:, :1]
+    np.savez(npz, **arrays)
+    with pytest.raises(ValueError, match=f"model file {re.escape(str(npz))}: field 'W2' has shape"):
+        NARX.load(npz)
+
+
+def test_network_functions_use_the_schema():
+    from symbolic.narx.network import narx_dimensions, narx_step_function
+
+    U, Y = teacher_data(50)
+    d = NARX(1, 1, hidden=2, random_state=0).fit(U, Y).to_dict()
+    assert narx_dimensions({k: v for k, v in d.items() if k not in ("format", "version")})["n_h"] == 2
+    with pytest.raises(ValueError, match="model dict is not a pgk-cosim-narx model: field 'format' is 'x'"):
+        narx_step_function(dict(d, format="x"))
+    with pytest.raises(ValueError, match=r"model dict: field 'W2' has shape \(2, 3\), expected \(2, 2\)"):
+        narx_step_function(dict(d, W2=np.zeros((2, 3))))
 
 
 # ------------------------------------------------------------------------------ bad inputs

@@ -6,20 +6,9 @@ The same class serves the 6-PGK inverse dynamics (6 pose channels in, 6 motor fo
 ``input_delay=1``) and the PAM arm of seed 001 (NARX11: 3 measured channels at lags 0 and 1,
 2 control voltages at lag 1, ``input_delay=0``, 5 tanh hidden units: 57 weights).
 
-Saved-model format (``save``/``load``; a ``.json`` file, or an ``.npz`` file whose arrays are
-the weight/scaling arrays below and whose ``meta`` entry is the rest as a JSON string)::
-
-    {
-      "format": "pgk-cosim-narx", "version": 1,
-      "activation": "tanh" | "rbf",
-      "input_lags": [int per input channel], "input_delay": [int per input channel],
-      "output_lags": [int per output channel],
-      "input_names": [...], "output_names": [...], "input_units": [...], "output_units": [...],
-      "input_offset": [...], "input_scale": [...],      # scaled = (raw - offset) / scale
-      "output_offset": [...], "output_scale": [...],
-      "W1": [[n_x floats] x n_h], "b1": [n_h], "W2": [[n_h floats] x n_y], "b2": [n_y],
-      "hyperparameters": {...}, "training": {"snr_db": [...], "snr_med_db": float, ...}
-    }
+Saved models (``save``/``load``, ``to_dict``/``from_dict``) follow the schema of
+:mod:`symbolic.narx.schema` (a ``.json`` file, or an ``.npz`` file of the array fields plus a
+``meta`` JSON entry), which every reader validates.
 
 The network acts on *scaled* regressors: ``y_s = W2 F(W1 x_s + b1) + b2`` with ``x_s`` built
 from the scaled channels in the column order of :mod:`symbolic.narx.regressors`, and
@@ -37,14 +26,13 @@ import numpy as np
 from cosim.identification import fann
 from cosim.identification.metrics import score as _score
 from symbolic.narx.regressors import RegressorSpec
+from symbolic.narx.schema import ARRAY_FIELDS, MODEL_FORMAT, MODEL_VERSION, validate
 
 __all__ = ["NARX", "NotFittedError", "MODEL_FORMAT"]
 
-MODEL_FORMAT = "pgk-cosim-narx"
 _METHODS = ("online", "bp", "lm")
 _TRAINING = ("series-parallel", "parallel")
 _SCALINGS = ("minmax", "standard", "none")
-_ARRAYS = ("input_offset", "input_scale", "output_offset", "output_scale", "W1", "b1", "W2", "b2")
 
 
 class NotFittedError(ValueError, AttributeError):
@@ -507,7 +495,7 @@ class NARX:
         self._check_fitted()
         d = {
             "format": MODEL_FORMAT,
-            "version": 1,
+            "version": MODEL_VERSION,
             "activation": self.activation,
             "input_lags": list(self.spec_.input_lags),
             "input_delay": list(self.spec_.input_delay),
@@ -532,31 +520,22 @@ class NARX:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "NARX":
-        """Rebuild a fitted estimator from :meth:`to_dict` output (arrays or lists)."""
-        if not isinstance(d, dict) or d.get("format") != MODEL_FORMAT:
-            got = d.get("format") if isinstance(d, dict) else type(d).__name__
-            raise ValueError(f"not a {MODEL_FORMAT} model dict (format={got!r})")
-        if d.get("version") != 1:
-            raise ValueError(f"unsupported model version {d.get('version')!r}, expected 1")
-        missing = [k for k in ("activation", "input_lags", "input_delay", "output_lags", *_ARRAYS) if k not in d]
-        if missing:
-            raise ValueError(f"model dict lacks the entries {missing}")
-        hp = dict(d.get("hyperparameters", {}))
-        hp.update(input_lags=list(d["input_lags"]), output_lags=list(d["output_lags"]),
-                  input_delay=list(d["input_delay"]), activation=d["activation"])
+    def from_dict(cls, d: dict, *, source=None) -> "NARX":
+        """Rebuild a fitted estimator from :meth:`to_dict` output (arrays or lists).
+
+        Raises
+        ------
+        symbolic.narx.schema.ModelSchemaError
+            (a ``ValueError``) if ``d`` does not follow the schema; the message names ``source``
+            (the file, if any) and the field.
+        """
+        checked = validate(d, source=source)
+        spec, arr = checked.spec, checked.arrays
+        hp = dict(d.get("hyperparameters") or {})
+        hp.update(input_lags=list(spec.input_lags), output_lags=list(spec.output_lags),
+                  input_delay=list(spec.input_delay), activation=checked.activation)
         model = cls(**{k: v for k, v in hp.items() if k in cls._PARAMS})
-        spec = RegressorSpec.create(len(d["input_lags"]), len(d["output_lags"]), list(d["input_lags"]),
-                                    list(d["output_lags"]), list(d["input_delay"]))
-        arr = {k: np.asarray(d[k], dtype=float) for k in _ARRAYS}
-        n_h = arr["W1"].shape[0] if arr["W1"].ndim == 2 else -1
-        expect = {"W1": (n_h, spec.n_features), "b1": (n_h,), "W2": (spec.n_outputs, n_h), "b2": (spec.n_outputs,),
-                  "input_offset": (spec.n_inputs,), "input_scale": (spec.n_inputs,),
-                  "output_offset": (spec.n_outputs,), "output_scale": (spec.n_outputs,)}
-        for k, shape in expect.items():
-            if arr[k].shape != shape:
-                raise ValueError(f"model entry {k} has shape {arr[k].shape}, expected {shape} for the stored lags")
-        model.hidden = int(n_h)
+        model.hidden = checked.n_hidden
         model.spec_ = spec
         model.weights_ = {k: arr[k] for k in ("W1", "b1", "W2", "b2")}
         model.input_offset_, model.input_scale_ = arr["input_offset"], arr["input_scale"]
@@ -565,7 +544,7 @@ class NARX:
         model.output_names_ = tuple(d.get("output_names") or _names(None, spec.n_outputs, "y", ""))
         model.input_units_ = tuple(d.get("input_units") or ("",) * spec.n_inputs)
         model.output_units_ = tuple(d.get("output_units") or ("",) * spec.n_outputs)
-        tr = d.get("training", {}) or {}
+        tr = d.get("training") or {}
         model.diverged_ = bool(tr.get("diverged", False))
         model.loss_curve_ = list(tr.get("loss_curve", []))
         if tr.get("snr_db"):
@@ -584,16 +563,22 @@ class NARX:
             with open(path, "w", encoding="utf-8") as fh:
                 json.dump(out, fh, indent=1, allow_nan=True)
         elif path.suffix == ".npz":
-            meta = {k: v for k, v in d.items() if k not in _ARRAYS}
+            meta = {k: v for k, v in d.items() if k not in ARRAY_FIELDS}
             with open(path, "wb") as fh:
-                np.savez(fh, meta=np.array(json.dumps(meta)), **{k: np.asarray(d[k]) for k in _ARRAYS})
+                np.savez(fh, meta=np.array(json.dumps(meta)), **{k: np.asarray(d[k]) for k in ARRAY_FIELDS})
         else:
             raise ValueError(f"model file must end in .json or .npz, got {path.name!r}")
         return path
 
     @classmethod
     def load(cls, path) -> "NARX":
-        """Read a model written by :meth:`save`."""
+        """Read a model written by :meth:`save`, validated against :mod:`symbolic.narx.schema`.
+
+        Raises
+        ------
+        ValueError
+            Not JSON or NPZ, unreadable, or not following the schema (the message names the file and the field).
+        """
         path = Path(path)
         if path.suffix == ".json":
             with open(path, encoding="utf-8") as fh:
@@ -606,10 +591,10 @@ class NARX:
                 if "meta" not in z:
                     raise ValueError(f"{path} has no 'meta' entry: not a {MODEL_FORMAT} file")
                 d = json.loads(str(z["meta"]))
-                d.update({k: z[k] for k in _ARRAYS if k in z})
+                d.update({k: z[k] for k in ARRAY_FIELDS if k in z})
         else:
             raise ValueError(f"model file must end in .json or .npz, got {path.name!r}")
-        return cls.from_dict(d)
+        return cls.from_dict(d, source=path)
 
 
 def _jsonable(v) -> bool:

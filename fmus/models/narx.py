@@ -42,16 +42,18 @@ def narx_model(model: dict, name: str, sample_period: float) -> FmuModel:
     Parameters
     ----------
     model : dict
-        The NARX weights dict (format of :mod:`symbolic.narx.network`).
+        The NARX weights dict (schema of :mod:`symbolic.narx.schema`, validated here).
     name : str
         Suffix of the model name (a C identifier).
     sample_period : float
         Ts [s] of the network (the sampling of its training data).
     """
     from symbolic.narx.network import narx_dimensions, narx_step_function
+    from symbolic.narx.schema import validate
 
     if not isinstance(name, str) or not name.isidentifier():
         raise ValueError(f"name must be a C identifier, got {name!r}")
+    validate(model, header=False)
     dims = narx_dimensions(model)
     step = narx_step_function(model)
     n_u, n_y, n_s = dims["n_u"], dims["n_y"], dims["n_state"]

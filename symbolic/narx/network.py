@@ -1,7 +1,9 @@
 """A trained NARX network (eq. (5) of the 6-PGK paper) as named casadi Functions, built from its weights dict.
 
 Pure: the caller loads the model file (``cosim.identification.narx.NARX.to_dict()`` or the saved JSON/NPZ,
-see :mod:`cosim.identification.narx` for the format) and passes the dict; nothing here touches files.
+format and validation in :mod:`symbolic.narx.schema`) and passes the dict; nothing here touches files. Regressor
+columns and delay lines come from :class:`symbolic.narx.regressors.RegressorSpec` (``sample_columns``,
+``state_columns``).
 
 Two functions are provided:
 
@@ -56,108 +58,65 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from symbolic.narx.regressors import RegressorSpec
+from symbolic.narx.schema import ACTIVATIONS, CheckedModel, validate
+
 __all__ = ["narx_regressor_function", "narx_step_function", "narx_online_update_function",
            "narx_online_stream_function", "narx_state_names", "narx_dimensions"]
-
-_REQUIRED = ("activation", "input_lags", "input_delay", "output_lags", "input_offset", "input_scale",
-             "output_offset", "output_scale", "W1", "b1", "W2", "b2")
-
-
-def _columns(model: dict):
-    lags = [int(v) for v in model["input_lags"]]
-    delay = [int(v) for v in model["input_delay"]]
-    ylags = [int(v) for v in model["output_lags"]]
-    top = max((d + n for d, n in zip(delay, lags) if n > 0), default=0)
-    ucols = [(c, j) for j in range(top) for c in range(len(lags)) if delay[c] <= j < delay[c] + lags[c]]
-    ycols = [(c, j) for j in range(1, max(ylags, default=0) + 1) for c in range(len(ylags)) if j <= ylags[c]]
-    return lags, ylags, ucols, ycols
 
 
 def narx_dimensions(model: dict) -> dict:
     """``n_u``, ``n_y``, ``n_x`` (regressor), ``n_h``, ``L_u``, ``L_y`` and ``n_state`` of a model dict."""
-    _check(model)
-    lags, ylags, ucols, ycols = _columns(model)
-    L_u = max((j for _, j in ucols), default=0)
-    L_y = max(ylags, default=0)
-    n_u, n_y = len(lags), len(ylags)
-    return {"n_u": n_u, "n_y": n_y, "n_x": len(ucols) + len(ycols), "n_h": int(np.shape(model["W1"])[0]),
-            "L_u": L_u, "L_y": L_y, "n_state": n_u * L_u + n_y * max(L_y - 1, 0)}
+    checked = validate(model, header=False)
+    spec = checked.spec
+    return {"n_u": spec.n_inputs, "n_y": spec.n_outputs, "n_x": spec.n_features, "n_h": checked.n_hidden,
+            "L_u": spec.input_history, "L_y": spec.output_history, "n_state": len(spec.state_columns)}
 
 
 def narx_state_names(model: dict, input_names=None, output_names=None) -> list[str]:
     """Names of the state entries in layout order, e.g. ``["X(k-1)", .., "Qm_6(k-2)"]``."""
-    dims = narx_dimensions(model)
-    un = list(input_names or model.get("input_names") or [f"u{i + 1}" for i in range(dims["n_u"])])
-    yn = list(output_names or model.get("output_names") or [f"y{i + 1}" for i in range(dims["n_y"])])
-    names = [f"{un[c]}(k-{j})" for j in range(1, dims["L_u"] + 1) for c in range(dims["n_u"])]
-    names += [f"{yn[c]}(k-{j})" for j in range(2, dims["L_y"] + 1) for c in range(dims["n_y"])]
-    return names
+    spec = validate(model, header=False).spec
+    n_u = spec.n_inputs
+    un = list(input_names or model.get("input_names") or [f"u{i + 1}" for i in range(n_u)])
+    yn = list(output_names or model.get("output_names") or [f"y{i + 1}" for i in range(spec.n_outputs)])
+    names = un + yn  # entry j of the stacked sample [u, y]
+    return [f"{names[j]}(k-{lag})" for lag, j in spec.state_columns]
 
 
-def _check(model: dict) -> None:
-    if not isinstance(model, dict):
-        raise ValueError(f"model must be a dict of weights and lags, got {type(model).__name__}")
-    missing = [k for k in _REQUIRED if k not in model]
-    if missing:
-        raise ValueError(f"model dict lacks the entries {missing}")
-    if model["activation"] not in ("tanh", "rbf"):
-        raise ValueError(f"model activation must be 'tanh' or 'rbf', got {model['activation']!r}")
-    if len(model["input_delay"]) != len(model["input_lags"]):
-        raise ValueError(
-            f"input_delay has {len(model['input_delay'])} entries but input_lags has {len(model['input_lags'])}"
-        )
-
-
-def _network(model: dict, x_raw):
+def _network(checked: CheckedModel, x_raw):
     """Raw regressor (SX column) -> raw output (SX column), scaling applied explicitly."""
-    _check(model)
-    lags, ylags, ucols, ycols = _columns(model)
-    W1 = np.asarray(model["W1"], dtype=float)
-    b1 = np.asarray(model["b1"], dtype=float)
-    W2 = np.asarray(model["W2"], dtype=float)
-    b2 = np.asarray(model["b2"], dtype=float)
-    n_x = len(ucols) + len(ycols)
-    if W1.ndim != 2 or W1.shape[1] != n_x:
-        raise ValueError(f"W1 must have shape (n_h, {n_x}) for the stored lags, got {W1.shape}")
-    n_h = W1.shape[0]
-    if b1.shape != (n_h,) or W2.shape != (len(ylags), n_h) or b2.shape != (len(ylags),):
-        raise ValueError(f"b1 {b1.shape}, W2 {W2.shape}, b2 {b2.shape} do not fit W1 {W1.shape} and "
-                         f"{len(ylags)} outputs")
-    uo, us = np.asarray(model["input_offset"], float), np.asarray(model["input_scale"], float)
-    yo, ys = np.asarray(model["output_offset"], float), np.asarray(model["output_scale"], float)
-    off = np.array([uo[c] for c, _ in ucols] + [yo[c] for c, _ in ycols])
-    sc = np.array([us[c] for c, _ in ucols] + [ys[c] for c, _ in ycols])
+    a = checked.arrays
+    off, sc = checked.spec.feature_affine(a["input_offset"], a["input_scale"], a["output_offset"], a["output_scale"])
     xs = (x_raw - ca.DM(off)) / ca.DM(sc)
-    a = ca.mtimes(ca.DM(W1), xs) + ca.DM(b1)
-    h = ca.tanh(a) if model["activation"] == "tanh" else ca.exp(-a * a)
-    y_s = ca.mtimes(ca.DM(W2), h) + ca.DM(b2)
-    return ca.DM(yo) + ca.DM(ys) * y_s
+    n = ca.mtimes(ca.DM(a["W1"]), xs) + ca.DM(a["b1"])
+    h = ca.tanh(n) if checked.activation == "tanh" else ca.exp(-n * n)
+    y_s = ca.mtimes(ca.DM(a["W2"]), h) + ca.DM(a["b2"])
+    return ca.DM(a["output_offset"]) + ca.DM(a["output_scale"]) * y_s
 
 
 def narx_regressor_function(model: dict) -> ca.Function:
     """The network as ``regressor(regressor[n_x]) -> (y_hat[n_y])`` on raw (SI-unit) values."""
-    dims = narx_dimensions(model)
-    x = ca.SX.sym("regressor", dims["n_x"])
-    return ca.Function("regressor", [x], [_network(model, x)], ["regressor"], ["y_hat"])
+    checked = validate(model, header=False)
+    x = ca.SX.sym("regressor", checked.spec.n_features)
+    return ca.Function("regressor", [x], [_network(checked, x)], ["regressor"], ["y_hat"])
 
 
 def narx_step_function(model: dict) -> ca.Function:
     """The streaming predictor ``narx_step(u_new, y_new, state) -> (y_hat, state_next)`` (layout: module docstring)."""
-    dims = narx_dimensions(model)
-    _, _, ucols, ycols = _columns(model)
-    n_u, n_y, L_u, L_y = dims["n_u"], dims["n_y"], dims["L_u"], dims["L_y"]
+    checked = validate(model, header=False)
+    spec = checked.spec
+    n_u, n_y = spec.n_inputs, spec.n_outputs
     u_new = ca.SX.sym("u_new", n_u)
     y_new = ca.SX.sym("y_new", n_y)
-    state = ca.SX.sym("state", dims["n_state"])
-    nsu = n_u * L_u
-    # u_line[j] = u(k-j), j = 0..L_u ; y_line[j-1] = y(k-j), j = 1..L_y
-    u_line = [u_new] + [state[n_u * (j - 1) : n_u * j] for j in range(1, L_u + 1)]
-    y_line = ([y_new] if L_y >= 1 else []) + [state[nsu + n_y * (j - 2) : nsu + n_y * (j - 1)]
-                                              for j in range(2, L_y + 1)]
-    entries = [u_line[j][c] for c, j in ucols] + [y_line[j - 1][c] for c, j in ycols]
+    state = ca.SX.sym("state", len(spec.state_columns))
+    # entry j of the stacked sample s(k - lag): the newest samples are inputs, the older ones state
+    known = {(0, c): u_new[c] for c in range(n_u)}
+    known.update({(1, n_u + c): y_new[c] for c in range(n_y)})
+    known.update({col: state[i] for i, col in enumerate(spec.state_columns)})
+    entries = [known[col] for col in spec.sample_columns]
     x = ca.vertcat(*entries) if entries else ca.SX(0, 1)
-    y_hat = _network(model, x)
-    nxt = u_line[:L_u] + y_line[: max(L_y - 1, 0)]
+    y_hat = _network(checked, x)
+    nxt = [known[(lag - 1, j)] for lag, j in spec.state_columns]  # one sample later, every entry is one lag older
     state_next = ca.vertcat(*nxt) if nxt else ca.SX(0, 1)
     return ca.Function("narx_step", [u_new, y_new, state], [y_hat, state_next],
                        ["u_new", "y_new", "state"], ["y_hat", "state_next"])
@@ -187,7 +146,7 @@ def narx_online_update_function(n_x: int, n_h: int, n_y: int, activation: str = 
     for what, v in (("n_x", n_x), ("n_h", n_h), ("n_y", n_y)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{what} must be an int >= 1, got {v!r}")
-    if activation not in ("tanh", "rbf"):
+    if activation not in ACTIVATIONS:
         raise ValueError(f"activation must be 'tanh' or 'rbf', got {activation!r}")
     n_x, n_h, n_y = int(n_x), int(n_h), int(n_y)
     n_w = n_h * (n_x + 1) + n_y * (n_h + 1)
@@ -233,21 +192,11 @@ def narx_online_stream_function(input_lags, input_delay, output_lags, n_h: int,
         -> (y_hat[n_y], y_out[n_y], weights_next[n_w], line_next[k0 n_s], scaled[n_s], n_ok)`` with
         ``n_s = n_u + n_y`` (layout: module docstring).
     """
-    lags = [int(v) for v in input_lags]
-    delay = [int(v) for v in input_delay]
-    ylags = [int(v) for v in output_lags]
-    if len(delay) != len(lags):
-        raise ValueError(f"input_delay has {len(delay)} entries but input_lags has {len(lags)}")
-    if not ylags or min(lags + delay + ylags, default=0) < 0:
-        raise ValueError(f"need >= 1 output channel and lags/delays >= 0, got input_lags={lags}, "
-                         f"input_delay={delay}, output_lags={ylags}")
-    _, _, ucols, ycols = _columns({"input_lags": lags, "input_delay": delay, "output_lags": ylags})
-    n_u, n_y = len(lags), len(ylags)
+    spec = RegressorSpec.from_lags(input_lags, output_lags, input_delay)
+    n_u, n_y = spec.n_inputs, spec.n_outputs
     n_s = n_u + n_y
-    n_x = len(ucols) + len(ycols)
-    if n_x == 0:
-        raise ValueError(f"the regressor is empty: input_lags={lags}, output_lags={ylags}")
-    k0 = max([j for _, j in ucols] + ylags)
+    n_x = spec.n_features
+    k0 = spec.max_lag
     update = narx_online_update_function(n_x, n_h, n_y, activation)
     n_w = update.nnz_in(0)
     w = ca.SX.sym("weights", n_w)
@@ -259,7 +208,7 @@ def narx_online_stream_function(input_lags, input_delay, output_lags, n_h: int,
     limit = ca.SX.sym("limit")
     scaled = (sample - offset) / scale
     rows = [scaled] + [line[n_s * j : n_s * (j + 1)] for j in range(k0)]  # rows[j] = scaled(k - j)
-    x = ca.vertcat(*[rows[j][c] for c, j in ucols], *[rows[j][n_u + c] for c, j in ycols])
+    x = ca.vertcat(*[rows[lag][j] for lag, j in spec.sample_columns])
     y_hat, w_next = update(w, x, scaled[n_u:], gamma)
     y_out = offset[n_u:] + scale[n_u:] * y_hat
     line_next = ca.vertcat(*rows[:k0]) if k0 else ca.SX(0, 1)
