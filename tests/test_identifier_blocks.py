@@ -25,6 +25,16 @@ def onnx_file(tmp_path_factory):
     return export_onnx(model, tmp_path_factory.mktemp("onnx") / "m.onnx")
 
 
+def test_onnx_block_with_measured_feedback_is_the_one_step_prediction(onnx_file):
+    # an independent reference: the numpy network on the regressor matrix (float32 file: float32 tolerance)
+    t, U, Y = data(60, seed=1)
+    model = NARX(input_lags=2, output_lags=2, input_delay=1, hidden=4, method="online", random_state=3).fit(*data()[1:])
+    blk = NarxOnnxBlock(onnx_file, "narx", feedback="measured")
+    res = System([TableSource("src", t, {"u": U, "y": Y}), blk], [("src.u", "narx.u"), ("src.y", "narx.y_meas")]
+                 ).run(t_end=t[-1], h=1.0)
+    np.testing.assert_allclose(res["narx.y_hat"][model.max_lag_:], model.predict(U, Y), rtol=1e-5, atol=1e-5)
+
+
 @pytest.mark.parametrize("feedback", ["measured", "free-run"])
 def test_onnx_block_matches_streaming_wrapper(onnx_file, feedback):
     t, U, Y = data(60, seed=1)

@@ -1,5 +1,6 @@
-"""ONNX export: checker, opset, metadata, parity with the numpy network (float32/float64), the streaming
-wrapper against predict and the casadi step function, and clear errors for corrupt or mismatched files."""
+"""ONNX export: checker, opset, metadata, parity with the numpy network (float32/float64), the delay line against
+the regressor matrix and the casadi functions, the streaming wrapper against predict and the casadi step function,
+and clear errors for corrupt or mismatched files."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import onnx
 import pytest
 
 from cosim.identification.narx import NARX
-from cosim.identification.onnx import NarxStream, OPSET, export_onnx, load_onnx
+from cosim.identification.onnx import DelayLine, NarxStream, OPSET, export_onnx, load_onnx
+from symbolic.narx.regressors import RegressorSpec
 
 
 @pytest.fixture(scope="module", params=["tanh", "rbf"])
@@ -113,3 +115,42 @@ def test_corrupt_and_mismatched_files(fitted, tmp_path):
         load_onnx(good).predict(np.zeros((2, 3)))
     with pytest.raises(ValueError, match="dtype"):
         export_onnx(model, tmp_path / "x.onnx", dtype="float16")
+
+
+def test_delay_line_is_the_regressor_matrix_and_the_casadi_line():
+    from symbolic.narx.network import narx_online_stream_function
+
+    spec = RegressorSpec.from_lags([2, 0, 1], [1, 3], [0, 1, 2])
+    k0, n_s = spec.max_lag, 5
+    rng = np.random.default_rng(3)
+    S = rng.standard_normal((12, n_s))
+    X, _ = spec.build(S[:, :3], S[:, 3:])
+    line = DelayLine(spec)
+    f = narx_online_stream_function(spec.input_lags, spec.input_delay, spec.output_lags, 2)
+    w = np.zeros(f.nnz_in(0))
+    for k in range(len(S)):
+        if k >= k0:
+            np.testing.assert_array_equal(line.past(k0), S[k - k0:k])
+            np.testing.assert_array_equal(line.line(), S[k - k0:k][::-1].ravel())
+            line.set_input(S[k, :3])
+            np.testing.assert_array_equal(line.regressor(), X[k - k0])
+            # the generated learner shifts its line exactly as the delay line moves on
+            line_next = np.asarray(f(w, line.line(), S[k], np.zeros(n_s), np.ones(n_s), 0.0, 1.0)[3]).ravel()
+        line.push(S[k, :3], S[k, 3:])
+        if k >= k0:
+            np.testing.assert_array_equal(line_next, line.line())
+    # a state vector holds the entries of state_columns; load_line / line and set_state / state round-trip
+    other = DelayLine(spec)
+    other.load_line(line.line())
+    np.testing.assert_array_equal(other.past(k0), line.past(k0))
+    np.testing.assert_array_equal(line.state, [S[len(S) - lag, j] for lag, j in spec.state_columns])
+    other.set_state(line.state)
+    np.testing.assert_array_equal(other.state, line.state)
+    other.reset(u=[1.0, 2.0, 3.0], y=[4.0, 5.0])
+    np.testing.assert_array_equal(other.past(k0), np.tile([1.0, 2.0, 3.0, 4.0, 5.0], (k0, 1)))
+    with pytest.raises(ValueError, match=r"past samples must have shape \(n <= 3, 5\), got \(4, 5\)"):
+        other.load_past(S[:4])
+    with pytest.raises(ValueError, match=r"line must have shape \(15,\), got \(3,\)"):
+        other.load_line(np.zeros(3))
+    with pytest.raises(ValueError, match=r"state must have shape \(10,\), got \(2,\)"):
+        other.set_state(np.zeros(2))

@@ -1,17 +1,18 @@
-"""Blocks around the NARX inverse model: the on-line identifier and the ONNX feedforward.
+"""Blocks around the NARX inverse model: the on-line identifier and the ONNX feedforward, both on the one delay line
+(:class:`cosim.identification.onnx.DelayLine`).
 
 * :class:`IdentifierBlock` runs the paper's estimation-and-identification algorithm in the
   loop: at every sample it *estimates* ``y_hat(k)`` with the current weights, then
   *identifies* (one back-propagation step on the measured ``y(k)``). The default engine,
-  ``"compiled"``, does both per sample in generated C (:class:`cosim.identification.online.OnlineLearner`)
-  and hands the learned state to the estimator every ``chunk`` samples; the ``"partial_fit"``
+  ``"compiled"``, does both per sample in generated C (:class:`cosim.identification.online.OnlineLearner`,
+  whose line has the layout of :class:`~cosim.identification.onnx.DelayLine`) and hands the learned state to the estimator every ``chunk`` samples; the ``"partial_fit"``
   engine buffers ``chunk`` samples and calls :meth:`cosim.identification.narx.NARX.partial_fit` on them. The
   NARX contract makes chunked feeding equal to feeding sample by sample, so both engines
   learn the same weights and make the same estimates.
-* :class:`NarxOnnxBlock` evaluates an exported NARX network (``cosim.identification.onnx``) with
-  onnxruntime at every communication point, keeping the regressor delay line itself
-  (the call convention of :class:`cosim.identification.onnx.NarxStream`: at sample ``k`` it uses
-  ``u(k)`` and ``y(k-1)``), with pre-allocated, bound buffers.
+* :class:`NarxOnnxBlock` evaluates an exported NARX network with onnxruntime at every
+  communication point through the streaming wrapper :class:`cosim.identification.onnx.NarxStream`
+  (its delay line and bound buffers): at sample ``k`` the regressor holds ``u(k)`` and
+  ``y(k-1)``.
 """
 
 from __future__ import annotations
@@ -234,13 +235,12 @@ class NarxOnnxBlock(Block):
     """
 
     def __init__(self, path, name: str, *, feedback: str = "free-run", u0=None, y0=None, rate: int = 1):
-        import onnxruntime as ort
-
-        from cosim.identification.onnx import load_onnx
+        from cosim.identification.onnx import NarxStream
 
         if feedback not in ("free-run", "measured"):
             raise ValueError(f"block {name!r}: feedback must be 'free-run' or 'measured', got {feedback!r}")
-        self.model = load_onnx(path)
+        self.stream = NarxStream(path)
+        self.model = self.stream.model
         spec, meta = self.model.spec, self.model.meta
         n_u, n_y = spec.n_inputs, spec.n_outputs
         uu = meta.get("input_units") or [""] * n_u
@@ -261,61 +261,29 @@ class NarxOnnxBlock(Block):
         self.u0 = np.zeros(n_u) if u0 is None else np.asarray(u0, dtype=float).reshape(-1)
         if self.u0.shape != (n_u,):
             raise ValueError(f"block {name!r}: u0 must have {n_u} values, got {self.u0.shape}")
-        dt = self.model.dtype
-        # one ring of rows [u(m), y(m-1)] in the network's dtype: the regressor of sample k is a single
-        # gather (take with out=) from the rows k - D .. k, with no shifting of delay lines
-        n_s = n_u + n_y
-        R = max(spec.input_history, spec.output_history - 1, 0) + 1
-        self._ring = np.zeros((R, n_s), dtype=dt)
-        self._ringf = self._ring.reshape(-1)
-        self._ring_u = [self._ring[r, :n_u] for r in range(R)]
-        self._ring_y = [self._ring[r, n_u:] for r in range(R)]
-        self._idx = [np.array([((p - j) % R) * n_s + c for c, j in spec.input_columns]
-                              + [((p - j + 1) % R) * n_s + n_u + c for c, j in spec.output_columns], dtype=np.intp)
-                     for p in range(R)]
-        self._R = R
-        self._p = 0  # ring row of the current sample
+        self._line = self.stream.line
+        self._push, self._predict = self._line.push, self.stream.predict  # bound once: called at every step
         self._ft = self.has_feedthrough  # a property that scans the ports: read once, not every step
         self._free = feedback == "free-run"
-        self._x = np.zeros((1, spec.n_features), dtype=dt)
-        self._x0 = self._x[0]
-        self._out = np.zeros((1, n_y), dtype=dt)
-        self._out0 = self._out[0]
-        sess = self.model.session
-        self._binding = sess.io_binding()
-        self._binding.bind_ortvalue_input("regressor", ort.OrtValue.ortvalue_from_numpy(self._x))
-        self._binding.bind_ortvalue_output("y_hat", ort.OrtValue.ortvalue_from_numpy(self._out))
-        self._sess = sess
 
     def setup(self, t0, h, n_steps):
         self._reset_inputs()
+        self._line.reset(self.u0, self.y0)
         n_u = self.u0.size
-        self._ring[:, :n_u] = self.u0
-        self._ring[:, n_u:] = self.y0
-        self._p = 0
         self._u_in = self.u[:n_u]  # views of the input vector, which the master updates in place
         self._y_in = self.u[n_u:]
-        if self.has_feedthrough:
+        if self._ft:
             self.y[:] = self.y0
         else:
-            self._predict()
-
-    def _predict(self):
-        self._ringf.take(self._idx[self._p], out=self._x0)
-        self._sess.run_with_iobinding(self._binding)
-        self.y[:] = self._out0
+            self.y[:] = self.stream.predict()
 
     def evaluate(self, t):
-        self._ring_u[self._p][:] = self._u_in
-        self._predict()
+        self._line.set_input(self._u_in)
+        self.y[:] = self._predict()
 
     def step(self, t, h):
-        p = self._p
-        self._ring_u[p][:] = self._u_in
-        p = p + 1 if p + 1 < self._R else 0
-        # the next row holds y(k): the block's own estimate (free-run) or the measured output
-        self._ring_y[p][:] = self.y if self._free else self._y_in
-        self._p = p
+        # the current sample is complete with y(k): the block's own estimate (free-run) or the measured output
+        self._push(self._u_in, self.y if self._free else self._y_in)
         if not self._ft:
-            self._predict()  # y_hat(k+1) uses u(k), y(k) and older samples only
+            self.y[:] = self._predict()  # y_hat(k+1) uses u(k), y(k) and older samples only
         return Status.OK

@@ -3,7 +3,8 @@ algorithm evaluated in generated C.
 
 At each sample ``k`` the learner makes one call of the generated C of
 :func:`symbolic.narx.network.narx_online_stream_function`, which scales the new sample, gathers the
-regressor of eq. (7) from it and from the delay line (column layout of :mod:`symbolic.narx.regressors`),
+regressor of eq. (7) from it and from the delay line (layout of :class:`cosim.identification.onnx.DelayLine`,
+columns of :mod:`symbolic.narx.regressors`),
 and applies :func:`symbolic.narx.network.narx_online_update_function`: the *estimation* phase
 ``y_hat(k)`` with the current weights (eq. (5)), then the *identification* phase, one
 back-propagation step ``w <- w - gamma dE(k)/dw`` with ``E(k) = 1/2 ||y(k) - y_hat(k)||^2``
@@ -29,6 +30,7 @@ import functools
 import numpy as np
 
 from cosim.identification import fann
+from cosim.identification.onnx import DelayLine
 
 __all__ = ["OnlineLearner", "compile_online_update", "compile_online_stream"]
 
@@ -51,8 +53,8 @@ def compile_online_update(n_x: int, n_h: int, n_y: int, activation: str):
 def compile_online_stream(spec, n_h: int, activation: str):
     """The compiled ``narx_online_stream`` Function for the lags of ``spec`` (a ``symbolic.narx.regressors.RegressorSpec``).
 
-    Loaded once per process and lag structure (building the Function and hashing its C take
-    tens of milliseconds, which would otherwise count in every run that sets up a learner).
+    Loaded once per process and lag structure, so that building the Function and hashing its C do not
+    count in every run that sets up a learner.
 
     Returns
     -------
@@ -141,14 +143,14 @@ class OnlineLearner:
         self._n_w = stream.in_sizes[0]
         # fixed buffers; the weights and the delay line each have two, used in turn as input and output
         self._wbuf = (fann.flatten(state["weights"]), np.empty(self._n_w))
-        self._lines = (np.zeros(k0 * n_s), np.zeros(k0 * n_s))  # [scaled(k-1), .., scaled(k-k0)]
+        # the C function shifts the line itself; DelayLine is the one definition of its layout
+        self._line = DelayLine(spec)
         self._seen = 0
         if state["history"] is not None:
             hist = np.hstack(state["history"])  # estimator raw units, oldest first
-            m = min(len(hist), k0)
-            for j in range(m):
-                self._lines[0][j * n_s : (j + 1) * n_s] = (hist[len(hist) - 1 - j] - est_off) / est_sc
-            self._seen = m
+            self._seen = m = min(len(hist), k0)
+            self._line.load_past((hist[len(hist) - m :] - est_off) / est_sc)
+        self._lines = (self._line.line(), np.zeros(k0 * n_s))  # [scaled(k-1), .., scaled(k-k0)]
         self._sample = np.empty(n_s)
         self._gamma = np.array([self._rate if self._seen >= k0 else 0.0])  # no learning while the line fills
         self._yhat, self._yout, self._scaled, self._ok = np.empty(n_y), np.empty(n_y), np.empty(n_s), np.empty(1)
@@ -229,9 +231,8 @@ class OnlineLearner:
 
     def _history(self) -> np.ndarray:
         """The last ``min(k0, samples seen)`` samples, oldest first, in the estimator's raw units."""
-        n, n_s = min(self._seen, self.k0), self.n_inputs + self.n_outputs
-        rows = self._lines[self._b][: n * n_s].reshape(n, n_s)[::-1]
-        return rows * self._est_sc + self._est_off
+        self._line.load_line(self._lines[self._b])
+        return self._line.past(min(self._seen, self.k0)) * self._est_sc + self._est_off
 
     def commit(self) -> tuple[np.ndarray, np.ndarray]:
         """Write the segment since the last commit into the estimator, as ``partial_fit`` over it would.

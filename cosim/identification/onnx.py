@@ -1,4 +1,4 @@
-"""ONNX export of a trained NARX network, loading with validation, and a streaming wrapper for controllers.
+"""ONNX export of a trained NARX network, loading with validation, and the streaming wrapper (delay line + network).
 
 The exported graph maps a raw (SI-unit) regressor to the raw outputs, with the input and
 output scaling folded into the weights::
@@ -27,8 +27,9 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from symbolic.narx.regressors import RegressorSpec
+from symbolic.narx.schema import validate
 
-__all__ = ["export_onnx", "load_onnx", "OnnxNarx", "NarxStream", "ONNX_FORMAT", "OPSET"]
+__all__ = ["export_onnx", "load_onnx", "OnnxNarx", "DelayLine", "NarxStream", "ONNX_FORMAT", "OPSET"]
 
 ONNX_FORMAT = "pgk-cosim-narx-onnx/1"
 OPSET = 17
@@ -53,6 +54,7 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
     Parameters
     ----------
     model : NARX or dict
+        The estimator or its model dict (:mod:`symbolic.narx.schema`, validated).
     path : path-like
         Output ``.onnx`` file.
     dtype : {"float32", "float64"}
@@ -69,10 +71,9 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
         raise ValueError(f"dtype must be one of {tuple(_DTYPES)}, got {dtype!r}")
     np_t, onnx_t = _DTYPES[dtype]
     d = _model_dict(model)
-    if d.get("training", {}).get("diverged"):
+    spec = validate(d, header=False).spec
+    if (d.get("training") or {}).get("diverged"):
         raise ValueError("the model diverged during training; refusing to export NaN weights")
-    spec = RegressorSpec.create(len(d["input_lags"]), len(d["output_lags"]), list(d["input_lags"]),
-                                list(d["output_lags"]), list(d["input_delay"]))
     x_off, x_gain, W1, b1, W2, b2 = _folded(d, spec)
     n_h, n_x = W1.shape
     n_y = W2.shape[0]
@@ -91,14 +92,12 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
     ]
     if d["activation"] == "tanh":
         nodes.append(helper.make_node("Tanh", ["net"], ["hidden"], name="htf"))
-    elif d["activation"] == "rbf":
+    else:  # "rbf", the only other activation the schema admits
         nodes += [
             helper.make_node("Mul", ["net", "net"], ["net_sq"], name="rbf_square"),
             helper.make_node("Neg", ["net_sq"], ["neg_net_sq"], name="rbf_neg"),
             helper.make_node("Exp", ["neg_net_sq"], ["hidden"], name="rbf_exp"),
         ]
-    else:
-        raise ValueError(f"activation must be 'tanh' or 'rbf', got {d['activation']!r}")
     nodes.append(helper.make_node("Gemm", ["hidden", "W2", "b2"], ["y_hat"], transB=1, name="linear_output"))
     graph = helper.make_graph(
         nodes,
@@ -197,8 +196,7 @@ def load_onnx(path, *, expect=None) -> OnnxNarx:
                          f"expected {ONNX_FORMAT!r}")
     try:
         meta = {k: json.loads(v) for k, v in props.items()}
-        spec = RegressorSpec.create(len(meta["input_lags"]), len(meta["output_lags"]), meta["input_lags"],
-                                    meta["output_lags"], meta["input_delay"])
+        spec = RegressorSpec.from_lags(meta["input_lags"], meta["output_lags"], meta["input_delay"])
     except (KeyError, ValueError, TypeError) as exc:
         raise ValueError(f"{path} has broken NARX metadata: {exc}") from None
     ins, outs = m.graph.input, m.graph.output
@@ -224,68 +222,215 @@ def load_onnx(path, *, expect=None) -> OnnxNarx:
     return OnnxNarx(session, meta, spec, dtype)
 
 
+class DelayLine:
+    """The regressor delay line of a NARX model in streaming use, the one the toolkit's streaming code shares.
+
+    A ring of stacked samples ``s(m) = [u(m), y(m)]`` (``n_u + n_y`` entries): one row for the
+    current sample ``k`` and ``max_lag`` rows for ``s(k-1) .. s(k-max_lag)``. The regressor of
+    sample ``k`` is one gather through :attr:`~symbolic.narx.regressors.RegressorSpec.sample_columns`
+    (eq. (7), columns of :mod:`symbolic.narx.regressors`); moving to the next sample moves an index,
+    never the data. A predictor writes ``u(k)`` before it gathers (the regressor never reads
+    ``y(k)``) and ``y(k)`` once it is known; a learner writes both and then gathers.
+
+    Parameters
+    ----------
+    spec : RegressorSpec
+
+    Examples
+    --------
+    >>> from symbolic.narx.regressors import RegressorSpec
+from symbolic.narx.schema import validate
+    >>> line = DelayLine(RegressorSpec.from_lags([2], [1], [0]))   # x(k) = [u(k), u(k-1), y(k-1)]
+    >>> for k in range(3):
+    ...     line.push([10.0 * k], [k + 0.5])
+    >>> line.set_input([30.0])
+    >>> line.regressor().tolist(), line.past(2).tolist()
+    ([30.0, 20.0, 2.5], [[10.0, 1.5], [20.0, 2.5]])
+    """
+
+    def __init__(self, spec: RegressorSpec):
+        self.spec = spec
+        n_u, n_y = spec.n_inputs, spec.n_outputs
+        self.n_u, self.n_y = n_u, n_y
+        n_s = n_u + n_y
+        R = spec.max_lag + 1
+        self._ring = np.zeros((R, n_s))
+        self._flat = self._ring.reshape(-1)
+        self._rows_u = [self._ring[r, :n_u] for r in range(R)]
+        self._rows_y = [self._ring[r, n_u:] for r in range(R)]
+
+        def flat_index(columns):
+            return [np.array([((p - lag) % R) * n_s + j for lag, j in columns], dtype=np.intp) for p in range(R)]
+
+        # per ring position of the current sample: where each regressor column and state entry sits
+        self._gather = flat_index(spec.sample_columns)
+        self._state_at = flat_index(spec.state_columns)
+        self._R = R
+        self._p = 0
+
+    @property
+    def n_state(self) -> int:
+        """Length of :attr:`state`."""
+        return len(self.spec.state_columns)
+
+    @property
+    def state(self) -> np.ndarray:
+        """The past samples a predictor carries, in the layout of ``symbolic.narx.network.narx_step_function``."""
+        return self._flat[self._state_at[self._p]]
+
+    def set_state(self, state) -> None:
+        """Set the past samples from a :attr:`state` vector."""
+        state = np.asarray(state, dtype=float)
+        if state.shape != (self.n_state,):
+            raise ValueError(f"state must have shape ({self.n_state},), got {state.shape}")
+        self._flat[self._state_at[self._p]] = state
+
+    def reset(self, u=None, y=None) -> None:
+        """Forget every sample; with ``u`` and ``y``, every past sample is ``[u, y]`` (e.g. a resting start)."""
+        self._p = 0
+        self._ring[:] = 0.0
+        if u is not None:
+            self._ring[:, : self.n_u] = u
+        if y is not None:
+            self._ring[:, self.n_u :] = y
+
+    def set_input(self, u) -> None:
+        """``u(k)``, the inputs of the current sample."""
+        self._rows_u[self._p][:] = u
+
+    def set_output(self, y) -> None:
+        """``y(k)``, the outputs of the current sample."""
+        self._rows_y[self._p][:] = y
+
+    def set_previous_output(self, y) -> None:
+        """``y(k-1)``, the outputs of the previous sample (a predictor receives them with ``u(k)``)."""
+        self._rows_y[self._p - 1][:] = y
+
+    def advance(self) -> None:
+        """Move on to sample ``k + 1``."""
+        p = self._p + 1
+        self._p = p if p < self._R else 0
+
+    def push(self, u, y) -> None:
+        """Store the whole sample ``[u(k), y(k)]`` and move on to the next."""
+        self._rows_u[self._p][:] = u
+        self._rows_y[self._p][:] = y
+        self.advance()
+
+    def regressor(self, out=None) -> np.ndarray:
+        """The regressor of the current sample, into ``out`` (1-D, e.g. a network's float32 input) if given."""
+        return self._flat.take(self._gather[self._p], out=out)
+
+    def past(self, n: int) -> np.ndarray:
+        """The last ``n <= max_lag`` samples ``s(k-n) .. s(k-1)``, oldest first, shape (n, n_u + n_y)."""
+        return self._ring[(self._p - np.arange(n, 0, -1)) % self._R]
+
+    def load_past(self, samples) -> None:
+        """Set the last samples from rows ``s(k-n) .. s(k-1)``, oldest first (at most ``max_lag`` rows)."""
+        samples = np.asarray(samples, dtype=float)
+        n = len(samples)
+        if samples.ndim != 2 or samples.shape[1] != self.n_u + self.n_y or n > self._R - 1:
+            raise ValueError(f"past samples must have shape (n <= {self._R - 1}, {self.n_u + self.n_y}), "
+                             f"got {samples.shape}")
+        self._ring[(self._p - np.arange(n, 0, -1)) % self._R] = samples
+
+    def line(self) -> np.ndarray:
+        """``[s(k-1), .., s(k-max_lag)]`` flat: the ``line`` of ``symbolic.narx.network.narx_online_stream_function``."""
+        return self.past(self._R - 1)[::-1].ravel()
+
+    def load_line(self, line) -> None:
+        """Set the past samples from a :meth:`line` vector."""
+        n_s = self.n_u + self.n_y
+        line = np.asarray(line, dtype=float)
+        if line.shape != ((self._R - 1) * n_s,):
+            raise ValueError(f"line must have shape ({(self._R - 1) * n_s},), got {line.shape}")
+        self.load_past(line.reshape(self._R - 1, n_s)[::-1])
+
+
 class NarxStream:
-    """Step-by-step NARX prediction for a controller: keeps the regressor delay line between calls.
+    """Step-by-step NARX prediction with an exported network: a :class:`DelayLine` feeding onnxruntime.
 
     The state layout and call convention are those of ``symbolic.narx.network.narx_step_function``: at
     the call for sample ``k`` pass ``u_new = u(k)`` and ``y_new = y(k-1)`` (measured, or the
     previous return value for free-run) and get ``y_hat(k)``. The delay line starts at zero;
-    to start from measured history, call :meth:`step` over the past samples first (priming).
+    to start from measured history, call :meth:`step` over the past samples first (priming),
+    or :meth:`reset` it with a state. The network's input and output are bound buffers, so one
+    prediction is a gather and one ``run_with_iobinding``; :class:`cosim.identification.blocks.NarxOnnxBlock`
+    drives :attr:`line` and :meth:`predict` directly.
 
     Parameters
     ----------
     source : path-like or OnnxNarx
         The ONNX file (loaded with :func:`load_onnx`) or a loaded model.
 
+    Attributes
+    ----------
+    line : DelayLine
+        The past samples.
+
     Examples
     --------
-    >>> stream = NarxStream("model.onnx")            # doctest: +SKIP
-    >>> y_hat = stream.step(pose_now, forces_prev)   # doctest: +SKIP
+    >>> import tempfile, pathlib
+    >>> from cosim.identification.narx import NARX
+    >>> U = np.linspace(0.0, 1.0, 40)[:, None]
+    >>> net = NARX(1, 1, hidden=2, method="lm", max_iter=5, random_state=0).fit(U, np.sin(U))
+    >>> path = export_onnx(net, pathlib.Path(tempfile.mkdtemp()) / "m.onnx", dtype="float64")
+    >>> stream = NarxStream(path)
+    >>> y = [stream.step(U[k], np.sin(U[k - 1]) if k else [0.0]) for k in range(len(U))]
+    >>> bool(np.allclose(y[1:], net.predict(U, np.sin(U)), rtol=1e-12))
+    True
     """
 
     def __init__(self, source):
+        import onnxruntime as ort
+
         self.model = source if isinstance(source, OnnxNarx) else load_onnx(source)
         spec = self.model.spec
-        self._ucols = spec.input_columns
-        self._ycols = spec.output_columns
-        self.L_u = spec.input_history
-        self.L_y = spec.output_history
+        dtype = self.model.dtype
         self.n_u, self.n_y = spec.n_inputs, spec.n_outputs
-        self.reset()
+        self.line = DelayLine(spec)
+        self._x = np.zeros((1, spec.n_features), dtype=dtype)
+        self._out = np.zeros((1, self.n_y), dtype=dtype)
+        self._x0, self._out0 = self._x[0], self._out[0]
+        self._binding = self.model.session.io_binding()
+        self._binding.bind_ortvalue_input("regressor", ort.OrtValue.ortvalue_from_numpy(self._x))
+        self._binding.bind_ortvalue_output("y_hat", ort.OrtValue.ortvalue_from_numpy(self._out))
+        self._run = self.model.session.run_with_iobinding
 
     @property
     def n_state(self) -> int:
         """Length of :attr:`state`."""
-        return self.n_u * self.L_u + self.n_y * max(self.L_y - 1, 0)
+        return self.line.n_state
 
     @property
     def state(self) -> np.ndarray:
         """The delay line in the layout of ``symbolic.narx.network`` (copy)."""
-        return np.concatenate([self._u.ravel(), self._y[1:].ravel()])
+        return self.line.state
 
     def reset(self, state=None) -> None:
         """Clear the delay line, or set it from a ``state`` vector of length :attr:`n_state`."""
-        self._u = np.zeros((self.L_u, self.n_u))  # row j-1 = u(k-j)
-        self._y = np.zeros((max(self.L_y, 1), self.n_y))  # row j-1 = y(k-j); row 0 is filled by step
+        if state is not None and np.shape(state) != (self.n_state,):
+            raise ValueError(f"state must have shape ({self.n_state},), got {np.shape(state)}")
+        self.line.reset()
         if state is not None:
-            state = np.asarray(state, dtype=float)
-            if state.shape != (self.n_state,):
-                raise ValueError(f"state must have shape ({self.n_state},), got {state.shape}")
-            nu = self.n_u * self.L_u
-            self._u[:] = state[:nu].reshape(self.L_u, self.n_u)
-            self._y[1:] = state[nu:].reshape(-1, self.n_y)
+            self.line.set_state(state)
+
+    def predict(self) -> np.ndarray:
+        """``y_hat`` of the line's current sample (a view of the bound output, overwritten by the next call)."""
+        line = self.line  # DelayLine.regressor, inlined: this runs at every step of a co-simulation
+        line._flat.take(line._gather[line._p], out=self._x0)
+        self._run(self._binding)
+        return self._out0
 
     def step(self, u_new, y_new) -> np.ndarray:
-        """One prediction ``y_hat(k)`` from ``u(k)`` and ``y(k-1)``; then shifts the delay line."""
+        """One prediction ``y_hat(k)`` from ``u(k)`` and ``y(k-1)``; then the line moves on to ``k + 1``."""
         u_new = np.asarray(u_new, dtype=float).reshape(-1)
         y_new = np.asarray(y_new, dtype=float).reshape(-1)
         if u_new.shape != (self.n_u,) or y_new.shape != (self.n_y,):
             raise ValueError(f"step needs u_new of shape ({self.n_u},) and y_new of shape ({self.n_y},), got "
                              f"{u_new.shape} and {y_new.shape}")
-        u_line = np.vstack([u_new[None], self._u])  # row j = u(k-j)
-        self._y[0] = y_new
-        x = np.array([u_line[j, c] for c, j in self._ucols] + [self._y[j - 1, c] for c, j in self._ycols])
-        y_hat = self.model.predict(x[None])[0].astype(float)
-        self._u = u_line[: self.L_u].copy()
-        self._y = np.vstack([np.zeros((1, self.n_y)), self._y[:-1]]) if self.L_y > 1 else self._y
+        self.line.set_input(u_new)
+        self.line.set_previous_output(y_new)
+        y_hat = self.predict().astype(float)
+        self.line.advance()
         return y_hat
