@@ -1,5 +1,5 @@
-"""``cosim identify`` and ``cosim study`` (cosim/cli/identify.py): files written, ranges in samples and
-seconds, validated ONNX, and clear errors that leave no partial files."""
+"""``cosim identify`` and ``cosim study`` (cosim/cli/identify.py over cosim/identification/workflow.py): files written,
+ranges in samples and seconds, validated ONNX, and clear errors that leave no partial files."""
 
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ from cosim.cli import identify
 from cosim.io import write_csv, write_npz
 from cosim.identification.narx import NARX
 from cosim.identification.onnx import load_onnx
+from cosim.identification.workflow import identify as identify_library
+from cosim.identification.workflow import parse_range
 
 from _narx_data import teacher_data
 
@@ -103,13 +105,57 @@ def test_identify_errors_leave_no_files(csv_file, tmp_path, change, match):
 
 def test_parse_range_units():
     t = 0.5 * np.arange(10)
-    assert identify.parse_range("1s:3s", 10, t, "r") == slice(2, 6)
-    assert identify.parse_range(":4", 10, None, "r") == slice(0, 4)
-    assert identify.parse_range(None, 10, None, "r") == slice(0, 10)
+    assert parse_range("1s:3s", 10, t, "r") == slice(2, 6)
+    assert parse_range(":4", 10, None, "r") == slice(0, 4)
+    assert parse_range(None, 10, None, "r") == slice(0, 10)
+    assert parse_range(slice(3, None), 10, None, "r") == slice(3, 10)
     with pytest.raises(ValueError, match="no time column"):
-        identify.parse_range("1s:2s", 10, None, "r")
+        parse_range("1s:2s", 10, None, "r")
     with pytest.raises(ValueError, match="selects no samples"):
-        identify.parse_range("100s:200s", 10, t, "r")
+        parse_range("100s:200s", 10, t, "r")
+    with pytest.raises(ValueError, match=r"r slice\(5, 2, None\) must be a slice a:b with 0 <= a < b <= 10"):
+        parse_range(slice(5, 2), 10, None, "r")
+
+
+def test_library_function_is_the_command_and_replaces_the_folder_all_or_nothing(csv_file, tmp_path, monkeypatch):
+    path, _, _ = csv_file
+    out = tmp_path / "lib"
+    kw = dict(input_lags=2, hidden=3, method="lm", max_iter=5, random_state=1)
+    res = identify_library(path, ["u1", "u2"], ["y1", "y2"], out, estimator=NARX(**kw), train_range="0:300",
+                           validate_range=slice(300, 500))
+    assert res.last_range == "validation" and res.ranges["training"] == slice(0, 300)
+    assert sorted(p.name for p in res.files) == sorted(p.name for p in out.iterdir())
+    assert res.parity["model_float64.onnx"] <= 1e-12 and res.parity["model.onnx"] <= 1e-5
+    assert run(["identify", path, "--inputs", "u1,u2", "--outputs", "y1,y2", "--input-lags", "2", "--hidden", "3",
+                "--max-iter", "5", "--seed", "1", "--train-range", ":300", "--validate-range", "300:",
+                "--out", tmp_path / "cli"]) == 0
+    assert (tmp_path / "cli" / "model.json").read_text() == (out / "model.json").read_text()
+    # a failing run leaves the previous folder as it was, a successful one replaces it whole
+    (out / "notes.txt").write_text("old")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(ValueError, match="train_range"):
+        identify_library(path, ["u1", "u2"], ["y1", "y2"], out, estimator=NARX(**kw), train_range="9:3")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    import cosim.identification.workflow as workflow
+
+    real = workflow.export_onnx
+
+    def fails_second_time(model, target, **kwargs):  # after model.json, model.npz and model.onnx were written
+        if target.name == "model_float64.onnx":
+            raise OSError("disk full")
+        return real(model, target, **kwargs)
+
+    monkeypatch.setattr(workflow, "export_onnx", fails_second_time)
+    with pytest.raises(OSError, match="disk full"):
+        identify_library(path, ["u1", "u2"], ["y1", "y2"], out, estimator=NARX(**kw), train_range=":300")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    monkeypatch.undo()
+    identify_library(path, ["u1", "u2"], ["y1", "y2"], out, estimator=NARX(**kw), train_range=":300")
+    assert not (out / "notes.txt").exists() and "no validation range given" in (out / "report.md").read_text()
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+    # a folder holding the data would be replaced with it: refused
+    with pytest.raises(ValueError, match="holds the data file"):
+        identify_library(path, ["u1", "u2"], ["y1", "y2"], path.parent, estimator=NARX(**kw))
 
 
 def test_study_command_quick(paper_trajs, tmp_path, capsys):
@@ -150,7 +196,7 @@ def test_identify_fmu_export_predicts_like_the_model(csv_file, tmp_path):
 def test_identify_fmu_needs_a_sample_period(tmp_path):
     U, Y = teacher_data(200)
     data = write_csv(tmp_path / "nots.csv", {"u1": U[:, 0], "u2": U[:, 1], "y1": Y[:, 0], "y2": Y[:, 1]})
-    with pytest.raises(ValueError, match="--fmu needs --sample-period"):
+    with pytest.raises(ValueError, match="the FMU needs a sample_period, or a time column 't' in the data"):
         run(["identify", data, "--inputs", "u1,u2", "--outputs", "y1,y2", "--hidden", "3", "--max-iter", "3",
              "--fmu", "--out", tmp_path / "o"])
     assert not (tmp_path / "o").exists()
