@@ -27,15 +27,16 @@ the network's channels (the operating envelope of all trajectories, the default,
 training trajectory alone), because the test trajectories lie at other heights.
 
 Execution: every step is split into tasks (groups of networks that share one time loop, see
-:func:`cosim.identification.fann.online_run`), run on a Dask distributed cluster (a local one by default, or
-an existing scheduler address, whose workers must have this package installed) or in-process
-(``scheduler="sync"``). Each task's result is
-saved under ``<store>/tasks/<key>.npz``, keyed by a hash of the data and the task, so an
-interrupted study resumes without recomputing finished tasks.
+:func:`cosim.identification.fann.online_run` and :func:`run_task`), run by
+:class:`cosim.identification.study.runner.Runner` on a Dask distributed cluster (a local one by default,
+or an existing scheduler address, whose workers must have this package installed) or in-process
+(``scheduler="sync"``). Each task's result is saved under ``<store>/tasks/<key>.npz``, keyed by a hash
+of the data and the task, so an interrupted study resumes without recomputing finished tasks.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import time
@@ -47,8 +48,11 @@ import numpy as np
 from cosim.identification import fann
 from cosim.identification.arx import ARX
 from cosim.identification.metrics import snr as _snr
-from cosim.identification.narx import MODEL_FORMAT, NARX, _fit_scaling
+from cosim.identification.narx import NARX, _fit_scaling
+from cosim.identification.study.runner import Runner, TaskStore
+from symbolic.conventions import N_LEGS, POSE_NAMES, POSE_UNITS
 from symbolic.narx.regressors import RegressorSpec
+from symbolic.narx.schema import MODEL_FORMAT, MODEL_VERSION, validate
 
 __all__ = ["StudyConfig", "StudyData", "Sweep", "ActivationResult", "StudyResult", "run_study", "load_paper_data",
            "PAPER_GAMMAS", "quick_config", "chosen_narx", "run_task"]
@@ -56,7 +60,6 @@ __all__ = ["StudyConfig", "StudyData", "Sweep", "ActivationResult", "StudyResult
 #: gamma = 0.01, 0.05, 0.1, ..., 0.95, 0.98, 1 (section 3.3)
 PAPER_GAMMAS = (0.01,) + tuple(round(0.05 * i, 2) for i in range(1, 20)) + (0.98, 1.0)
 _ENGINE_VERSION = 3
-_POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
 
 
 @dataclass(frozen=True)
@@ -154,8 +157,8 @@ class StudyData:
     poses: np.ndarray
     forces: np.ndarray
     training_index: int
-    input_names: tuple = ("X", "Y", "Z", "psi", "phi", "theta")
-    output_names: tuple = ("Qm_1", "Qm_2", "Qm_3", "Qm_4", "Qm_5", "Qm_6")
+    input_names: tuple = POSE_NAMES
+    output_names: tuple = tuple(f"Qm_{i + 1}" for i in range(N_LEGS))
 
     def __post_init__(self):
         P, Q = np.asarray(self.poses), np.asarray(self.forces)
@@ -342,7 +345,8 @@ def _warm_up() -> None:
                   "limit": 1e6, "trajectory": 0}, P, Q, sc)
 
 
-def _task_key(task: dict, fingerprint: str, scaling) -> str:
+def _task_key(task: dict, scaling, *, fingerprint: str) -> str:
+    """The identity of a task in the store: the task (its initial weights by hash), the scaling, the data, the engine."""
     t = {k: v for k, v in task.items() if k != "init"}
     hs = hashlib.sha1()
     for a in scaling:
@@ -355,109 +359,6 @@ def _task_key(task: dict, fingerprint: str, scaling) -> str:
         t["init"] = h.hexdigest()
     blob = json.dumps({"task": t, "data": fingerprint, "engine": _ENGINE_VERSION}, sort_keys=True, default=str)
     return hashlib.sha1(blob.encode()).hexdigest()[:20]
-
-
-class _Runner:
-    """Runs task lists on Dask (or in-process) with per-task persistence and a progress bar."""
-
-    def __init__(self, data: StudyData, scheduler, store: Path | None, progress: bool, scaling):
-        self.data = data
-        self.scaling = scaling
-        self.fingerprint = data.fingerprint()
-        self.store = None if store is None else Path(store) / "tasks"
-        if self.store is not None:
-            self.store.mkdir(parents=True, exist_ok=True)
-        self.progress = progress
-        self.scheduler = scheduler
-        self.client = None
-        self.cluster = None
-        self._futures_data = None
-        self.computed = 0
-        self.reused = 0
-        self.connect_time = 0.0
-
-    def __enter__(self):
-        return self
-
-    def _connect(self):
-        """Start or join the Dask cluster on first need (a fully resumed study starts none)."""
-        if self.scheduler != "sync" and self.client is None:
-            from dask.distributed import Client, LocalCluster
-
-            t0 = time.perf_counter()
-            if self.scheduler in (None, "local"):
-                self.cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                            dashboard_address=":0", silence_logs=40)
-            if self.cluster is not None:
-                self.client = Client(self.cluster)
-            else:
-                self.client = Client(self.scheduler, timeout=10)
-            self._futures_data = self.client.scatter([self.data.poses, self.data.forces, self.scaling],
-                                                     broadcast=True)
-            self.client.run(_warm_up)
-            self.connect_time = time.perf_counter() - t0
-
-    def __exit__(self, *exc):
-        if self.client is not None:
-            self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
-        return False
-
-    def _load(self, key):
-        if self.store is None:
-            return None
-        path = self.store / f"{key}.npz"
-        if not path.is_file():
-            return None
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files}
-        except Exception:  # a torn file from an interrupted write: recompute
-            return None
-
-    def _save(self, key, result):
-        if self.store is None:
-            return
-        tmp = self.store / f".{key}.tmp.npz"
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **result)
-        tmp.replace(self.store / f"{key}.npz")
-
-    def run(self, tasks: list[dict], label: str, scaling=None) -> list[dict]:
-        from tqdm.auto import tqdm
-
-        sc_local = self.scaling if scaling is None else scaling
-        keys = [_task_key(t, self.fingerprint, sc_local) for t in tasks]
-        results = [self._load(k) for k in keys]
-        todo = [i for i, r in enumerate(results) if r is None]
-        self.reused += len(tasks) - len(todo)
-        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=label, disable=not self.progress,
-                   leave=False)
-        if todo:
-            self._connect()
-        try:
-            if self.client is None:
-                for i in todo:
-                    results[i] = run_task(tasks[i], self.data.poses, self.data.forces, sc_local)
-                    self._save(keys[i], results[i])
-                    bar.update(1)
-            else:
-                from dask.distributed import as_completed
-
-                P, Q, sc = self._futures_data
-                if scaling is not None:
-                    sc = scaling
-                futs = {self.client.submit(run_task, tasks[i], P, Q, sc, pure=False): i for i in todo}
-                for fut in as_completed(futs):
-                    i = futs[fut]
-                    results[i] = fut.result()
-                    self._save(keys[i], results[i])
-                    bar.update(1)
-        finally:
-            bar.close()
-        self.computed += len(todo)
-        return results
 
 
 # ---------------------------------------------------------------------------------------- results
@@ -589,14 +490,14 @@ def _sweep_tasks(cfg, act, configs, trajectory):
              "limit": cfg.divergence_limit, "trajectory": trajectory} for idx in _chunks(configs, cfg.chunks)]
 
 
-def _run_sweeps(runner, cfg, specs: dict, label: str) -> dict:
+def _run_sweeps(runner, cfg, data, specs: dict, label: str) -> dict:
     """Run one step for every activation at once (their tasks interleave on the cluster).
 
     ``specs`` maps activation -> (configs, values, parameter, fixed); returns activation -> Sweep.
     """
     tasks, owner = [], []
     for act, (configs, _, _, _) in specs.items():
-        t = _sweep_tasks(cfg, act, configs, runner.data.training_index)
+        t = _sweep_tasks(cfg, act, configs, data.training_index)
         tasks += t
         owner += [act] * len(t)
     res = runner.run(tasks, label)
@@ -663,22 +564,24 @@ def run_study(data: StudyData, config: StudyConfig = StudyConfig(), *, scheduler
     acts = list(config.activations)
     nh0 = config.start_hidden
     nq0, nqp0 = config.start_lags
-    with _Runner(data, scheduler, store, progress, _scaling(data, config.scaling)) as runner:
+    key = functools.partial(_task_key, fingerprint=data.fingerprint())
+    with Runner(run_task, (data.poses, data.forces), _scaling(data, config.scaling), key, scheduler=scheduler,
+                store=None if store is None else TaskStore(store), progress=progress, warm_up=_warm_up) as runner:
         t0 = time.perf_counter()
         # Step 2: gamma
-        g = _run_sweeps(runner, config, {a: ([(gm, nh0, nq0, nqp0) for gm in config.gammas], config.gammas,
+        g = _run_sweeps(runner, config, data, {a: ([(gm, nh0, nq0, nqp0) for gm in config.gammas], config.gammas,
                                                "gamma", {"n_h": nh0, "n_Q": nq0, "n_qp": nqp0}) for a in acts},
                         "step 2 (gamma)")
         g_opt = {a: float(config.gammas[g[a].best]) for a in acts}
         # Step 3: n_h
-        h = _run_sweeps(runner, config, {a: ([(g_opt[a], nh, nq0, nqp0) for nh in config.hidden_values],
+        h = _run_sweeps(runner, config, data, {a: ([(g_opt[a], nh, nq0, nqp0) for nh in config.hidden_values],
                                                config.hidden_values, "n_h",
                                                {"gamma": g_opt[a], "n_Q": nq0, "n_qp": nqp0}) for a in acts},
                         "step 3 (n_h)")
         nh_opt = {a: int(config.hidden_values[h[a].best]) for a in acts}
         # Step 4: (n_Q, n_qp) with Steps 4'', 6'', 7''
         pairs = config.lag_pairs
-        lg = _run_sweeps(runner, config, {a: ([(g_opt[a], nh_opt[a], nq, nqp) for nq, nqp in pairs], pairs,
+        lg = _run_sweeps(runner, config, data, {a: ([(g_opt[a], nh_opt[a], nq, nqp) for nq, nqp in pairs], pairs,
                                                 "(n_Q, n_qp)", {"gamma": g_opt[a], "n_h": nh_opt[a]}) for a in acts},
                          "step 4 (n_Q, n_qp)")
         chosen = {a: {"gamma": g_opt[a], "n_h": nh_opt[a], "n_Q": int(pairs[lg[a].best][0]),
@@ -716,12 +619,12 @@ def run_study(data: StudyData, config: StudyConfig = StudyConfig(), *, scheduler
 def _chosen_model(data, act, chosen, w, snr, scaling) -> dict:
     uo, us, yo, ys = scaling
     spec = _spec(chosen["n_Q"], chosen["n_qp"], data.poses.shape[2], data.forces.shape[2])
-    return {
-        "format": MODEL_FORMAT, "version": 1, "activation": act,
+    model = {
+        "format": MODEL_FORMAT, "version": MODEL_VERSION, "activation": act,
         "input_lags": list(spec.input_lags), "input_delay": list(spec.input_delay),
         "output_lags": list(spec.output_lags),
         "input_names": list(data.input_names), "output_names": list(data.output_names),
-        "input_units": list(_POSE_UNITS) if spec.n_inputs == len(_POSE_UNITS) else [""] * spec.n_inputs,
+        "input_units": list(POSE_UNITS) if spec.n_inputs == len(POSE_UNITS) else [""] * spec.n_inputs,
         "output_units": ["N"] * spec.n_outputs,
         "input_offset": uo, "input_scale": us, "output_offset": yo, "output_scale": ys,
         **{k: np.asarray(v) for k, v in w.items()},
@@ -730,6 +633,8 @@ def _chosen_model(data, act, chosen, w, snr, scaling) -> dict:
         "training": {"diverged": False, "snr_db": [float(v) for v in snr], "snr_med_db": float(np.mean(snr)),
                      "loss_curve": []},
     }
+    validate(model)
+    return model
 
 
 def _baselines(data: StudyData, results: dict) -> dict:
