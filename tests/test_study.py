@@ -193,16 +193,75 @@ def test_report_files(tiny_study, tmp_path):
     from cosim.identification.study.report import write_report
 
     result, _ = tiny_study
-    report = write_report(result, tmp_path)
+    out = tmp_path / "report"
+    report = write_report(result, out)
     text = report.read_text()
     for needle in ("Table 1", "Table 2", "Fig. 4", "Fig. 7", "Step 5", "persistence", "ARX", "honestly",
                    "**", "(100)"):
         assert needle in text
     for name in ("success_gamma_tanh.png", "success_nh_rbf.png", "estimates_rbf.png", "summary.json",
                  "chosen_tanh.json"):
-        assert (tmp_path / name).stat().st_size > 0
-    load_onnx(tmp_path / "chosen_rbf.onnx")
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".report-")]
+        assert (out / name).stat().st_size > 0
+    load_onnx(out / "chosen_rbf.onnx")
+    assert [p.name for p in tmp_path.iterdir()] == ["report"]  # nothing partial beside it
+
+
+def test_report_is_all_or_nothing_and_keeps_the_task_store(tiny_study, tmp_path, monkeypatch):
+    import cosim.identification.study.report as report_module
+
+    result, store = tiny_study
+    out = tmp_path / "study"
+    (out / "tasks").mkdir(parents=True)
+    for f in (store / "tasks").glob("*.npz"):
+        (out / "tasks" / f.name).write_bytes(f.read_bytes())
+    (out / "report.md").write_text("the previous report")
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+
+    def broken(*args):
+        raise RuntimeError("figure failed")
+
+    monkeypatch.setattr(report_module, "_figures", broken)
+    with pytest.raises(RuntimeError, match="figure failed"):
+        report_module.write_report(result, out)
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
+    assert (out / "report.md").read_text() == "the previous report"
+    monkeypatch.undo()
+    report_module.write_report(result, out)
+    assert (out / "report.md").read_text() != "the previous report" and (out / "summary.json").is_file()
+    # the store survives the swap, and a rerun reuses all of it
+    assert sorted(p.name for p in (out / "tasks").iterdir()) == sorted(p.name for p in (store / "tasks").iterdir())
+    again = run_study(result.data, TINY, scheduler="sync", store=out, progress=False)
+    assert again.tasks_computed == 0
+
+
+def test_report_sentences_are_computed_from_the_run(tiny_study):
+    from cosim.identification.study.report import _discussion, _report_md
+
+    result, _ = tiny_study
+    text = _report_md(result, {(a, k): "x.png" for a in result.results for k in ("gamma", "n_h")})
+    # a reduced configuration is not called the paper's
+    assert "run with sets other than the paper's (n_weight_sets, gammas, hidden_values, max_lag, start_hidden)" in text
+    for fixed in ("as the Step 5 tables show", "which shows", "1e-15", "higher still", "six motor forces",
+                  "unstable", "the trends do not"):
+        assert fixed not in text
+    lines = "\n".join(_discussion(result))
+    thr = TINY.snr_threshold_db
+    for act, label in (("tanh", "HTF (tanh)"), ("rbf", "RBF")):
+        r = result.results[act]
+
+        def med(a):
+            return np.median(np.nan_to_num(a.mean(axis=-1), nan=-np.inf))
+
+        fresh = sum(med(d["online_fresh"]) >= thr for d in r.step5.values())
+        worse = sum(med(d["online_continued"]) < med(d["online_fresh"]) for d in r.step5.values())
+        assert (f"Step 5, {label}: the median SNR_med over the weight sets reaches SNR_thold = {thr:g} dB on "
+                f"{fresh} of 5 test trajectories for fresh runs") in lines
+        assert f"continuing gives a lower median than a fresh start on {worse} of 5" in lines
+    # the training-only scaling: the other trajectories lie at other heights, so some scaled input leaves [-1, 1]
+    data = result.data
+    uo, us, _, _ = _scaling(data, "training")
+    leave = sum(np.abs((data.poses[j] - uo) / us).max() > 1 + 1e-9 for j in range(6) if j != data.training_index)
+    assert f"With the training trajectory alone, the scaled inputs of {leave} of 5 test trajectories leave" in lines
 
 
 def test_bad_configurations_and_data(data):
