@@ -11,12 +11,12 @@ for 80 s. This module turns those four numbers into a signal:
   0.025 Hz). A maximum-length shift-register sequence of order ``n`` has runs of at most
   ``n`` equal bits, so the order is ``n = floor(f_hi / f_lo)`` (8): every pulse lasts an
   integer number of clock periods between ``T_c`` and ``n T_c = 1 / (2 f_lo)``.
-* **Spectrum.** The power of such a signal follows ``sinc^2(f T_c)``: 77 % of it lies below
-  ``f_hi`` (the rest in the decaying side lobes of the edges). Measured on a 20000 s record,
-  66 % lies inside the band and 12 % below ``f_lo`` (the slow content of runs of equal
-  pulses), so the band is that of the pulses, not a brick-wall filter; the 80 s record
-  resolves down to 0.0125 Hz. ``tests/test_pam_prbs.py`` checks the levels, the pulse lengths
-  and these spectral shares.
+* **Spectrum.** The power of such a signal follows ``sinc^2(f T_c)``: a share
+  ``int_0^(1/2) sinc^2 / int_0^inf sinc^2`` (77 %) of it lies below ``f_hi``, the rest in the
+  decaying side lobes of the edges. Runs of equal pulses also put power below ``f_lo``, so the
+  band is that of the pulses, not a brick-wall filter (the measured shares are in the README);
+  an 80 s record resolves down to ``1 / 80 s``. ``tests/test_pam_prbs.py`` checks the levels,
+  the pulse lengths and the spectral shares.
 * **Seed.** The seed draws the initial register state of each channel (distinct states, so
   the joints are excited by different stretches of the sequence and are not correlated).
 * **Amplitudes.** ``amplitude="binary"`` (the default, seed 001's PRBS) switches between
