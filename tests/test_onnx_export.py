@@ -150,6 +150,8 @@ def test_delay_line_is_the_regressor_matrix_and_the_casadi_line():
     np.testing.assert_array_equal(other.past(k0), np.tile([1.0, 2.0, 3.0, 4.0, 5.0], (k0, 1)))
     with pytest.raises(ValueError, match=r"past samples must have shape \(n <= 3, 5\), got \(4, 5\)"):
         other.load_past(S[:4])
+    with pytest.raises(ValueError, match="the line holds the last 3 samples, asked for 4"):
+        other.past(4)
     with pytest.raises(ValueError, match=r"line must have shape \(15,\), got \(3,\)"):
         other.load_line(np.zeros(3))
     with pytest.raises(ValueError, match=r"state must have shape \(10,\), got \(2,\)"):

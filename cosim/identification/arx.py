@@ -29,6 +29,18 @@ class ARX:
     spec_ : RegressorSpec
     coef_ : ndarray, shape (n_outputs, n_features)
     intercept_ : ndarray, shape (n_outputs,)
+
+    Examples
+    --------
+    Least squares recovers a linear system ``y(k) = 0.5 u(k-1) + 0.3 y(k-1)`` exactly:
+
+    >>> rng = np.random.default_rng(0)
+    >>> u = rng.standard_normal((100, 1))
+    >>> y = np.zeros((100, 1))
+    >>> for k in range(1, 100):
+    ...     y[k] = 0.5 * u[k - 1] + 0.3 * y[k - 1]
+    >>> ARX(input_lags=1, output_lags=1).fit(u, y).coef_.round(9)
+    array([[0.5, 0.3]])
     """
 
     def __init__(self, input_lags=1, output_lags=1, *, input_delay=1, ridge: float = 0.0):

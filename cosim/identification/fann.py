@@ -16,6 +16,21 @@ on-line back-propagation update with learning rate ``gamma`` is ``w <- w - gamma
 :func:`online_run` does that for a stack of ``B`` networks in one time loop: this is the
 vectorised engine behind both :meth:`cosim.identification.narx.NARX.partial_fit` (``B = 1``) and the
 paper's study (:mod:`cosim.identification.study.algorithm`), so there is a single implementation of the update.
+
+Examples
+--------
+>>> w = init_weights(n_x=2, n_h=3, n_y=1, seed=0)
+>>> n_weights(2, 3, 1), forward(w, np.zeros((4, 2)), "tanh").shape
+(13, (4, 1))
+>>> bool(np.array_equal(flatten(unflatten(flatten(w), 2, 3, 1)), flatten(w)))
+True
+
+One on-line pass with learning rate 0 only estimates; the estimates are the forward pass:
+
+>>> X, T = np.ones((5, 2)), np.zeros((5, 1))
+>>> res = online_run({k: v[None] for k, v in w.items()}, X, T, 0.0, "tanh", store=True)
+>>> bool(np.allclose(res.estimates[0], forward(w, X, "tanh")))
+True
 """
 
 from __future__ import annotations

@@ -5,6 +5,17 @@ All functions take the measured signals ``y`` and the model's ``y_hat`` as array
 ``(N, n_channels)`` (or ``(N,)`` for one channel) in the signal's SI unit, and return one
 value per channel unless said otherwise. A prediction containing NaN or inf (a diverged
 network) gives NaN, which every threshold test treats as a failure.
+
+Examples
+--------
+>>> y, y_hat = np.array([1.0, 2.0, 3.0]), np.array([1.0, 2.0, 2.9])
+>>> snr(y, y_hat).round(2)                    # 10 log10(14 / 0.01)
+array([31.46])
+>>> s = score(y, y_hat, channels=["Qm_1"])
+>>> s.channels, round(s.msse, 6), s.fit_percent.round(2)
+(('Qm_1',), 0.001667, array([92.93]))
+>>> bool(np.isnan(snr(y, [1.0, np.nan, 3.0])[0]))  # a diverged estimate fails every threshold
+True
 """
 
 from __future__ import annotations

@@ -97,6 +97,23 @@ class NARX:
     training_snr_ : ndarray
         SNR per output channel on the training data (dB): on-line, of the estimates made
         before each update; batch, of the one-step prediction after training.
+
+    Examples
+    --------
+    A known system ``y(k) = 0.6 y(k-1) + tanh(u_1(k-1) - 0.5 u_2(k-1))``, identified by Levenberg-Marquardt
+    and judged one-step-ahead and in free run:
+
+    >>> t = np.arange(300)
+    >>> U = np.column_stack([np.sin(0.05 * t), np.cos(0.03 * t)])
+    >>> Y = np.zeros((300, 1))
+    >>> for k in range(1, 300):
+    ...     Y[k] = 0.6 * Y[k - 1] + np.tanh(U[k - 1, 0] - 0.5 * U[k - 1, 1])
+    >>> net = NARX(input_lags=1, output_lags=1, hidden=3, method="lm", max_iter=50, random_state=0).fit(U, Y)
+    >>> net.spec_.feature_names(["u1", "u2"], ["y"]), net.n_weights_
+    (['u1(k-1)', 'u2(k-1)', 'y(k-1)'], 16)
+    >>> s = net.score(U, Y)
+    >>> bool(s["one_step"].snr_med_db > 40 and s["free_run"].snr_med_db > 35)
+    True
     """
 
     def __init__(

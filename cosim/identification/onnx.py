@@ -66,6 +66,20 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
     -------
     Path
         The file written, after ``onnx.checker.check_model`` passed.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from cosim.identification.narx import NARX
+    >>> U = np.linspace(-1.0, 1.0, 50)[:, None]
+    >>> net = NARX(2, 1, hidden=3, method="lm", max_iter=5, random_state=0).fit(U, U ** 2)
+    >>> path = export_onnx(net, pathlib.Path(tempfile.mkdtemp()) / "m.onnx", dtype="float64")
+    >>> onnx_net = load_onnx(path, expect=net)
+    >>> onnx_net.meta["regressor_columns"]
+    ['u1(k-1)', 'u1(k-2)', 'y1(k-1)']
+    >>> X, _ = net.spec_.build(U, U ** 2)
+    >>> bool(np.allclose(onnx_net.predict(X), net.predict(U, U ** 2), rtol=1e-12))
+    True
     """
     if dtype not in _DTYPES:
         raise ValueError(f"dtype must be one of {tuple(_DTYPES)}, got {dtype!r}")
@@ -239,13 +253,12 @@ class DelayLine:
     Examples
     --------
     >>> from symbolic.narx.regressors import RegressorSpec
-from symbolic.narx.schema import validate
     >>> line = DelayLine(RegressorSpec.from_lags([2], [1], [0]))   # x(k) = [u(k), u(k-1), y(k-1)]
     >>> for k in range(3):
     ...     line.push([10.0 * k], [k + 0.5])
     >>> line.set_input([30.0])
-    >>> line.regressor().tolist(), line.past(2).tolist()
-    ([30.0, 20.0, 2.5], [[10.0, 1.5], [20.0, 2.5]])
+    >>> line.regressor().tolist(), line.past(1).tolist()
+    ([30.0, 20.0, 2.5], [[20.0, 2.5]])
     """
 
     def __init__(self, spec: RegressorSpec):
@@ -323,6 +336,8 @@ from symbolic.narx.schema import validate
 
     def past(self, n: int) -> np.ndarray:
         """The last ``n <= max_lag`` samples ``s(k-n) .. s(k-1)``, oldest first, shape (n, n_u + n_y)."""
+        if not 0 <= n < self._R:
+            raise ValueError(f"the line holds the last {self._R - 1} samples, asked for {n}")
         return self._ring[(self._p - np.arange(n, 0, -1)) % self._R]
 
     def load_past(self, samples) -> None:
