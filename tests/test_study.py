@@ -1,5 +1,6 @@
-"""The paper's algorithm (cosim/identification/study/algorithm.py): the vectorised engine equals one-by-one training, success rates and
-choices follow Steps 4'-7', tables on a small configuration, resumable Dask execution, and the report."""
+"""The paper's algorithm (cosim/identification/study/): the vectorised engine equals one-by-one training, success
+rates and choices follow Steps 4'-7', tables on a small configuration, resumable Dask execution (runner.py), and the
+report (all or nothing, computed sentences)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ import pytest
 
 from cosim.identification.narx import NARX
 from cosim.identification.metrics import snr
-from cosim.identification.study.algorithm import (PAPER_GAMMAS, StudyConfig, StudyData, Sweep, _scaling, run_study, run_task)
+from cosim.identification.study.algorithm import (PAPER_GAMMAS, StudyConfig, StudyData, Sweep, _scaling, run_study,
+                                                  run_task)
 
 N_SAMPLES = 300
 TINY = StudyConfig(n_weight_sets=2, gammas=(0.05, 0.25), hidden_values=(3, 5), max_lag=2, start_hidden=3)

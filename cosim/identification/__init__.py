@@ -1,1 +1,2 @@
-"""System identification: the FANN, NARX and ARX estimators, on-line learning, PRBS, metrics, ONNX export, blocks, the paper's study."""
+"""System identification: the FANN, NARX and ARX estimators, on-line learning, PRBS, metrics, ONNX export and the
+streaming wrapper, blocks, the identify workflow, the paper's study."""

@@ -5,7 +5,8 @@
   loop: at every sample it *estimates* ``y_hat(k)`` with the current weights, then
   *identifies* (one back-propagation step on the measured ``y(k)``). The default engine,
   ``"compiled"``, does both per sample in generated C (:class:`cosim.identification.online.OnlineLearner`,
-  whose line has the layout of :class:`~cosim.identification.onnx.DelayLine`) and hands the learned state to the estimator every ``chunk`` samples; the ``"partial_fit"``
+  whose line has the layout of :class:`~cosim.identification.onnx.DelayLine`) and hands the learned state
+  to the estimator every ``chunk`` samples; the ``"partial_fit"``
   engine buffers ``chunk`` samples and calls :meth:`cosim.identification.narx.NARX.partial_fit` on them. The
   NARX contract makes chunked feeding equal to feeding sample by sample, so both engines
   learn the same weights and make the same estimates.
@@ -78,12 +79,14 @@ class IdentifierBlock(Block):
         lo_u, hi_u = (np.asarray(v, dtype=float).ravel() for v in input_range)
         lo_y, hi_y = (np.asarray(v, dtype=float).ravel() for v in output_range)
         for what, lo, hi in (("input_range", lo_u, hi_u), ("output_range", lo_y, hi_y)):
-            if lo.shape != hi.shape or lo.size == 0 or not np.all(np.isfinite(lo) & np.isfinite(hi)) or np.any(hi <= lo):
+            finite = np.all(np.isfinite(lo) & np.isfinite(hi)) if lo.shape == hi.shape else False
+            if lo.shape != hi.shape or lo.size == 0 or not finite or np.any(hi <= lo):
                 raise ValueError(f"block {name!r}: {what} must be (low, high) arrays of equal size with high > low, "
                                  f"got low={lo}, high={hi}")
         if getattr(estimator, "method", None) != "online" or getattr(estimator, "scaling", None) != "none":
             raise ValueError(f"block {name!r}: estimator must be a NARX with method='online' and scaling='none', got "
-                             f"method={getattr(estimator, 'method', None)!r}, scaling={getattr(estimator, 'scaling', None)!r}")
+                             f"method={getattr(estimator, 'method', None)!r}, "
+                             f"scaling={getattr(estimator, 'scaling', None)!r}")
         if not isinstance(chunk, int) or chunk < 1:
             raise ValueError(f"block {name!r}: chunk must be an integer >= 1, got {chunk!r}")
         if engine not in ENGINES:

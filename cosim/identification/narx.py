@@ -18,6 +18,7 @@ trip is exact.
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
@@ -25,6 +26,7 @@ import numpy as np
 
 from cosim.identification import fann
 from cosim.identification.metrics import score as _score
+from cosim.io import atomic_write_bytes
 from symbolic.narx.regressors import RegressorSpec
 from symbolic.narx.schema import ARRAY_FIELDS, MODEL_FORMAT, MODEL_VERSION, validate
 
@@ -572,20 +574,23 @@ class NARX:
         return model
 
     def save(self, path) -> Path:
-        """Write the model as ``.json`` or ``.npz`` (see the module docstring); returns the path."""
+        """Write the model as ``.json`` or ``.npz`` (schema: :mod:`symbolic.narx.schema`), all or nothing.
+
+        Returns the path.
+        """
         path = Path(path)
         d = self.to_dict()
         if path.suffix == ".json":
             out = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
-            with open(path, "w", encoding="utf-8") as fh:
-                json.dump(out, fh, indent=1, allow_nan=True)
+            data = json.dumps(out, indent=1, allow_nan=True).encode("utf-8")
         elif path.suffix == ".npz":
             meta = {k: v for k, v in d.items() if k not in ARRAY_FIELDS}
-            with open(path, "wb") as fh:
-                np.savez(fh, meta=np.array(json.dumps(meta)), **{k: np.asarray(d[k]) for k in ARRAY_FIELDS})
+            buf = io.BytesIO()
+            np.savez(buf, meta=np.array(json.dumps(meta)), **{k: np.asarray(d[k]) for k in ARRAY_FIELDS})
+            data = buf.getvalue()
         else:
             raise ValueError(f"model file must end in .json or .npz, got {path.name!r}")
-        return path
+        return atomic_write_bytes(path, data)
 
     @classmethod
     def load(cls, path) -> "NARX":

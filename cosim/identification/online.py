@@ -51,7 +51,7 @@ def compile_online_update(n_x: int, n_h: int, n_y: int, activation: str):
 
 
 def compile_online_stream(spec, n_h: int, activation: str):
-    """The compiled ``narx_online_stream`` Function for the lags of ``spec`` (a ``symbolic.narx.regressors.RegressorSpec``).
+    """The compiled ``narx_online_stream`` Function for the lags of ``spec`` (a :class:`RegressorSpec`).
 
     Loaded once per process and lag structure, so that building the Function and hashing its C do not
     count in every run that sets up a learner.

@@ -26,6 +26,7 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from cosim.io import atomic_write_bytes
 from symbolic.narx.regressors import RegressorSpec
 from symbolic.narx.schema import validate
 
@@ -65,7 +66,7 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
     Returns
     -------
     Path
-        The file written, after ``onnx.checker.check_model`` passed.
+        The file written (all or nothing), after ``onnx.checker.check_model`` passed.
 
     Examples
     --------
@@ -145,10 +146,7 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
     }
     helper.set_model_props(onnx_model, {k: json.dumps(v) for k, v in meta.items()})
     onnx.checker.check_model(onnx_model, full_check=True)
-    path = Path(path)
-    with open(path, "wb") as fh:
-        fh.write(onnx_model.SerializeToString())
-    return path
+    return atomic_write_bytes(Path(path), onnx_model.SerializeToString())
 
 
 class OnnxNarx:
@@ -350,7 +348,10 @@ class DelayLine:
         self._ring[(self._p - np.arange(n, 0, -1)) % self._R] = samples
 
     def line(self) -> np.ndarray:
-        """``[s(k-1), .., s(k-max_lag)]`` flat: the ``line`` of ``symbolic.narx.network.narx_online_stream_function``."""
+        """``[s(k-1), .., s(k-max_lag)]`` flat, the ``line`` of the generated on-line learner.
+
+        The layout of :func:`symbolic.narx.network.narx_online_stream_function`.
+        """
         return self.past(self._R - 1)[::-1].ravel()
 
     def load_line(self, line) -> None:

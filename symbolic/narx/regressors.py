@@ -95,7 +95,8 @@ class RegressorSpec:
     def create(cls, n_inputs: int, n_outputs: int, input_lags=1, output_lags=1, input_delay=1) -> "RegressorSpec":
         """Build and validate a spec from ints or per-channel sequences."""
         if n_inputs < 0 or n_outputs < 1:
-            raise ValueError(f"need >= 1 output channel and n_inputs >= 0, got {n_inputs} inputs and {n_outputs} outputs")
+            raise ValueError(f"need >= 1 output channel and n_inputs >= 0, got {n_inputs} inputs and "
+                             f"{n_outputs} outputs")
         spec = cls(
             as_channel_ints(input_lags, n_inputs, "input_lags"),
             as_channel_ints(input_delay, n_inputs, "input_delay"),

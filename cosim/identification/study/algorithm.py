@@ -230,7 +230,7 @@ def _scaling(data: StudyData, mode: str = "training"):
 
 
 def run_task(task: dict, poses: np.ndarray, forces: np.ndarray, scaling) -> dict:
-    """Run one group of networks in one time loop (:func:`cosim.identification.fann.online_run`); the Dask task function.
+    """Run one group of networks in one time loop (:func:`cosim.identification.fann.online_run`): the task function.
 
     ``task`` holds ``activation``, ``configs`` (list of ``[gamma, n_h, n_Q, n_qp]``), ``seeds``
     (weight-set indices), ``seed``, ``limit`` and ``trajectory``: an index into ``poses``, or a
@@ -346,7 +346,7 @@ def _warm_up() -> None:
 
 
 def _task_key(task: dict, scaling, *, fingerprint: str) -> str:
-    """The identity of a task in the store: the task (its initial weights by hash), the scaling, the data, the engine."""
+    """The identity of a task in the store: the task (initial weights by hash), the scaling, the data, the engine."""
     t = {k: v for k, v in task.items() if k != "init"}
     hs = hashlib.sha1()
     for a in scaling:

@@ -259,7 +259,8 @@ def _report_md(result: StudyResult, figs: dict) -> str:
         if (act, "estimates") in figs:
             L += ["", f"![estimates]({figs[(act, 'estimates')]})"]
         if r.step5_other:
-            L += ["", f"The same Step 5 with the scaling fitted on the **{_scaling_text(_other(cfg.scaling), n_traj)}** "
+            other = _scaling_text(_other(cfg.scaling), n_traj)
+            L += ["", f"The same Step 5 with the scaling fitted on the **{other}** "
                       f"instead of the {_scaling_text(cfg.scaling, n_traj)} (same chosen parameters; the training "
                       "trajectory then gives a median "
                       f"SNR_med of {_median_med(r.training_snr_other):.2f} dB on-line):", ""]
@@ -316,7 +317,8 @@ def _discussion(result: StudyResult) -> list[str]:
         t11 = r.lags.success_rate[0]
         out.append(f"- {_LABEL[act]}: the algorithm chose gamma = {r.chosen['gamma']:g}, n_h = {r.chosen['n_h']}, "
                    f"(n_Q, n_qp) = ({r.chosen['n_Q']}, {r.chosen['n_qp']}); the paper chose gamma = {p['gamma']}, "
-                   f"n_h = {p['n_h']}, ({p['n_Q']}, {p['n_qp']}). {'The same choice.' if same else 'A different choice.'} "
+                   f"n_h = {p['n_h']}, ({p['n_Q']}, {p['n_qp']}). "
+                   f"{'The same choice.' if same else 'A different choice.'} "
                    f"The success rate at (n_Q, n_qp) = (1, 1) is {t11:.0f} % here against "
                    f"{PAPER_TABLES[act][0][0]} % in the paper; the largest success rate of Step 2 is "
                    f"{r.gamma.success_rate.max():.0f} %.")
@@ -366,7 +368,8 @@ def _discussion(result: StudyResult) -> list[str]:
         rows = sorted({v[0] for v in r.lags.values})
         sr = dict(zip([tuple(v) for v in r.lags.values], r.lags.success_rate))
         mean = [float(np.mean([sr[v] for v in sr if v[0] == nq])) for nq in rows]
-        paper = [float(np.mean([c for c in table[nq - 1] if c is not None])) for nq in rows if table and nq <= len(table)]
+        paper = [float(np.mean([c for c in table[nq - 1] if c is not None]))
+                 for nq in rows if table and nq <= len(table)]
         trend = "falls" if all(np.diff(mean) <= 0) else "does not fall steadily"
         p_trend = "falls" if all(np.diff(paper) <= 0) else "does not fall steadily"
         out.append(f"- Tables 1-2, {_LABEL[act]}: the mean success rate over n_qp for n_Q = "
