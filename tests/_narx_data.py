@@ -1,4 +1,4 @@
-"""Test data of a known NARX system, shared by the NARX tests."""
+"""Test data of a known NARX system and the streaming reference run, shared by the NARX tests."""
 
 from __future__ import annotations
 
@@ -19,3 +19,13 @@ def teacher_data(N=600, seed=0, n_h=4):
     for k in range(1, N):
         Y[k] = fann.forward(w, np.concatenate([U[k - 1], Y[k - 1]])[None], "tanh")[0]
     return U, Y
+
+
+def stream_run(stream, U, Y, feedback, y0):
+    """``stream.step`` over the samples, fed the measured ``Y[k-1]`` or its own last output (``y0`` before ``k = 0``)."""
+    out, prev = [], np.asarray(y0, dtype=float)
+    for k in range(len(U)):
+        yk = stream.step(U[k], prev)
+        out.append(yk)
+        prev = Y[k] if feedback == "measured" else yk
+    return np.array(out)

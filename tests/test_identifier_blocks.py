@@ -9,6 +9,8 @@ from cosim.runtime.system import System
 from cosim.identification.narx import NARX
 from cosim.identification.onnx import NarxStream, export_onnx
 
+from _narx_data import stream_run
+
 
 def data(n=120, seed=0):
     rng = np.random.default_rng(seed)
@@ -43,13 +45,8 @@ def test_onnx_block_matches_streaming_wrapper(onnx_file, feedback):
     assert blk.feedthrough == {"y_hat": frozenset()}  # input delay 1: no direct feedthrough
     conns = [("src.u", "narx.u")] + ([("src.y", "narx.y_meas")] if feedback == "measured" else [])
     res = System([src, blk], conns).run(t_end=t[-1], h=1.0)
-    stream = NarxStream(onnx_file)
-    expected, prev = [], np.zeros(2)
-    for k in range(len(t)):
-        yk = stream.step(U[k], prev)
-        expected.append(yk)
-        prev = Y[k] if feedback == "measured" else yk
-    np.testing.assert_allclose(res["narx.y_hat"], np.array(expected), rtol=1e-6, atol=1e-6)
+    expected = stream_run(NarxStream(onnx_file), U, Y, feedback, np.zeros(2))
+    np.testing.assert_allclose(res["narx.y_hat"], expected, rtol=1e-6, atol=1e-6)
 
 
 def test_identifier_block_equals_partial_fit_on_scaled_data():

@@ -12,6 +12,8 @@ from cosim.identification.online import OnlineLearner, compile_online_stream, co
 from symbolic.narx.regressors import RegressorSpec
 from symbolic.narx.network import narx_online_stream_function, narx_online_update_function
 
+from _narx_data import stream_run
+
 
 def teacher(n, seed=0, n_u=2):
     """A smooth nonlinear MIMO system: y depends on u(k), u(k-1) and y(k-1)."""
@@ -287,9 +289,5 @@ def test_onnx_block_with_direct_feedthrough_matches_streaming_wrapper(onnx_zero_
     stream = NarxStream(onnx_zero_delay)
     for _ in range(4):
         stream.step(u0, y0)
-    expected, prev = [], y0
-    for k in range(len(t)):
-        yk = stream.step(U[k], prev)
-        expected.append(yk)
-        prev = Y[k] if feedback == "measured" else yk
-    np.testing.assert_allclose(res["narx.y_hat"], np.array(expected), rtol=1e-5, atol=1e-5)
+    expected = stream_run(stream, U, Y, feedback, y0)
+    np.testing.assert_allclose(res["narx.y_hat"], expected, rtol=1e-5, atol=1e-5)
