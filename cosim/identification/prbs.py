@@ -26,8 +26,9 @@ for 80 s. This module turns those four numbers into a signal:
   nonlinear plant at two amplitudes only, so an inverse model trained on it has never seen
   the voltages in between; :mod:`cosim.experiments.pam.pipeline` measures what that costs a feedforward.
 * **Sampling.** Samples are at ``t_k = t0 + k dt``; ``T_c`` must be a whole number of
-  samples so every pulse has its nominal length. The default ``dt = 0.05 s`` (20 Hz) is
-  the sampling period of the experiment in :mod:`cosim.experiments.pam.pipeline`, where it is justified.
+  samples so every pulse has its nominal length (the default ``dt = 0.05 s`` gives 50 per clock
+  period). The experiment of :mod:`cosim.experiments.pam.pipeline` chooses its own sampling
+  period and justifies it there.
 
 Examples
 --------
