@@ -2,16 +2,17 @@
 
 Both versions come from the same :class:`~fmus.variables.VariableTable` and the same
 :class:`~fmus.model.ModelStructure` (dependencies from the CasADi sparsity, so direct feedthrough
-is declared exactly where an output depends on an input).
+is declared exactly where an output depends on an input). The document is built as an
+:mod:`xml.etree.ElementTree` tree, so quoting and nesting are the XML library's, not ours.
 """
 
 from __future__ import annotations
 
-from xml.sax.saxutils import quoteattr
+import xml.etree.ElementTree as ET
 
 from fmus.model import FmuModel
 
-__all__ = ["model_description_xml", "LOG_CATEGORIES", "GENERATION_TOOL"]
+__all__ = ["model_description_xml", "model_description_tree", "LOG_CATEGORIES", "GENERATION_TOOL"]
 
 GENERATION_TOOL = "pgk-cosim fmus"
 
@@ -22,6 +23,12 @@ LOG_CATEGORIES = (
     ("logCalls", "trace of the FMI calls"),
 )
 
+# The capability flags both interfaces declare; FMI 3 renamed them.
+_CAPABILITIES = {
+    2: dict(canGetAndSetFMUstate="true", canSerializeFMUstate="true", providesDirectionalDerivative="true"),
+    3: dict(canGetAndSetFMUState="true", canSerializeFMUState="true", providesDirectionalDerivatives="true"),
+}
+
 
 def _num(x) -> str:
     if isinstance(x, int):
@@ -29,12 +36,14 @@ def _num(x) -> str:
     return repr(float(x))
 
 
-def _attrs(**kw) -> str:
-    return "".join(f" {k}={quoteattr(str(v))}" for k, v in kw.items() if v is not None and v != "")
+def _element(parent: ET.Element | None, tag: str, **attrs) -> ET.Element:
+    """A child of ``parent`` (a root when None) with the attributes that are set (None and "" are left out)."""
+    kept = {k: str(v) for k, v in attrs.items() if v is not None and v != ""}
+    return ET.Element(tag, kept) if parent is None else ET.SubElement(parent, tag, kept)
 
 
-def model_description_xml(model: FmuModel, fmi_version: int, token: str) -> str:
-    """The ``modelDescription.xml`` text of ``model`` for FMI ``fmi_version`` (2 or 3).
+def model_description_tree(model: FmuModel, fmi_version: int, token: str) -> ET.ElementTree:
+    """The ``modelDescription.xml`` of ``model`` for FMI ``fmi_version`` as an ElementTree.
 
     Parameters
     ----------
@@ -51,31 +60,32 @@ def model_description_xml(model: FmuModel, fmi_version: int, token: str) -> str:
     structure = model.structure()
     t0, t1, h = model.default_experiment
     ident = model.name
-    caps = dict(canGetAndSetFMUstate="true", canSerializeFMUstate="true", providesDirectionalDerivative="true")
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>']
+    caps = _CAPABILITIES[fmi_version]
     if fmi_version == 2:
-        lines.append(f"<fmiModelDescription{_attrs(fmiVersion='2.0', modelName=model.name, guid=token, description=model.description, generationTool=GENERATION_TOOL, variableNamingConvention='flat', numberOfEventIndicators='0')}>")
+        root = _element(None, "fmiModelDescription", fmiVersion="2.0", modelName=model.name, guid=token,
+                        description=model.description, generationTool=GENERATION_TOOL,
+                        variableNamingConvention="flat", numberOfEventIndicators="0")
         if model.has_model_exchange:
-            lines.append(f"  <ModelExchange{_attrs(modelIdentifier=ident, **caps)}/>")
-        lines.append(f"  <CoSimulation{_attrs(modelIdentifier=ident, canHandleVariableCommunicationStepSize='true', **caps)}/>")
+            _element(root, "ModelExchange", modelIdentifier=ident, **caps)
+        _element(root, "CoSimulation", modelIdentifier=ident, canHandleVariableCommunicationStepSize="true", **caps)
     else:
-        caps3 = dict(canGetAndSetFMUState="true", canSerializeFMUState="true", providesDirectionalDerivatives="true")
-        lines.append(f"<fmiModelDescription{_attrs(fmiVersion='3.0', modelName=model.name, instantiationToken=token, description=model.description, generationTool=GENERATION_TOOL, variableNamingConvention='flat')}>")
+        root = _element(None, "fmiModelDescription", fmiVersion="3.0", modelName=model.name,
+                        instantiationToken=token, description=model.description, generationTool=GENERATION_TOOL,
+                        variableNamingConvention="flat")
         if model.has_model_exchange:
-            lines.append(f"  <ModelExchange{_attrs(modelIdentifier=ident, **caps3)}/>")
-        lines.append(f"  <CoSimulation{_attrs(modelIdentifier=ident, canHandleVariableCommunicationStepSize='true', mightReturnEarlyFromDoStep='false', **caps3)}/>")
+            _element(root, "ModelExchange", modelIdentifier=ident, **caps)
+        _element(root, "CoSimulation", modelIdentifier=ident, canHandleVariableCommunicationStepSize="true",
+                 mightReturnEarlyFromDoStep="false", **caps)
     if table.units:
-        lines.append("  <UnitDefinitions>")
+        units = _element(root, "UnitDefinitions")
         for unit in table.units:
-            base = _attrs(**{k: _num(v) for k, v in table.unit_base(unit).items()})
-            lines.append(f"    <Unit name={quoteattr(unit)}><BaseUnit{base}/></Unit>")
-        lines.append("  </UnitDefinitions>")
-    lines.append("  <LogCategories>")
+            base = table.unit_base(unit)
+            _element(_element(units, "Unit", name=unit), "BaseUnit", **{k: _num(v) for k, v in base.items()})
+    categories = _element(root, "LogCategories")
     for name, text in LOG_CATEGORIES:
-        lines.append(f"    <Category{_attrs(name=name, description=text)}/>")
-    lines.append("  </LogCategories>")
-    lines.append(f"  <DefaultExperiment{_attrs(startTime=_num(t0), stopTime=_num(t1), stepSize=_num(h))}/>")
-    lines.append("  <ModelVariables>")
+        _element(categories, "Category", name=name, description=text)
+    _element(root, "DefaultExperiment", startTime=_num(t0), stopTime=_num(t1), stepSize=_num(h))
+    variables = _element(root, "ModelVariables")
     index = {}  # FMI 2 uses 1-based indices into ModelVariables
     # FMI 2 makes the independent variable optional, and FMI Library based importers (libcosim,
     # OMSimulator) reject a start-less "time"; FMI 3 requires it. So it is declared for FMI 3 only.
@@ -86,32 +96,40 @@ def model_description_xml(model: FmuModel, fmi_version: int, token: str) -> str:
                       causality=v.causality, variability=v.variability, initial=v.initial)
         values = dict(start=None if v.start is None else _num(v.start),
                       min=None if v.min is None else _num(v.min), max=None if v.max is None else _num(v.max))
+        unit = v.unit if v.type == "Real" else None
         if fmi_version == 2:
-            tag = "Real" if v.type == "Real" else "Integer"
-            inner = dict(unit=v.unit if v.type == "Real" else None,
-                         derivative=None if v.derivative_of is None else index[v.derivative_of], **values)
-            lines.append(f"    <ScalarVariable{_attrs(**common)}><{tag}{_attrs(**inner)}/></ScalarVariable>")
+            scalar = _element(variables, "ScalarVariable", **common)
+            _element(scalar, "Real" if v.type == "Real" else "Integer", unit=unit,
+                     derivative=None if v.derivative_of is None else index[v.derivative_of], **values)
         else:
-            tag = "Float64" if v.type == "Real" else "Int32"
-            extra = dict(unit=v.unit if v.type == "Real" else None,
-                         derivative=v.derivative_of)
-            lines.append(f"    <{tag}{_attrs(**common, **values, **extra)}/>")
-    lines.append("  </ModelVariables>")
-    lines.append("  <ModelStructure>")
+            _element(variables, "Float64" if v.type == "Real" else "Int32", **common, **values, unit=unit,
+                     derivative=v.derivative_of)
+    model_structure = _element(root, "ModelStructure")
     if fmi_version == 2:
-        def unknown(vr, deps):
-            return f'<Unknown index="{index[vr]}" dependencies="{" ".join(str(index[d]) for d in deps)}"/>'
         for group, items in (("Outputs", structure.outputs), ("Derivatives", structure.derivatives),
                              ("InitialUnknowns", structure.initial_unknowns)):
             if items:
-                lines.append(f"    <{group}>")
-                lines += [f"      {unknown(vr, deps)}" for vr, deps in items.items()]
-                lines.append(f"    </{group}>")
+                parent = _element(model_structure, group)
+                for vr, deps in items.items():
+                    # an empty dependency list is declared, not omitted: "depends on nothing"
+                    ET.SubElement(parent, "Unknown", {"index": str(index[vr]),
+                                                      "dependencies": " ".join(str(index[d]) for d in deps)})
     else:
         for tag, items in (("Output", structure.outputs), ("ContinuousStateDerivative", structure.derivatives),
                            ("InitialUnknown", structure.initial_unknowns)):
             for vr, deps in items.items():
-                lines.append(f'    <{tag} valueReference="{vr}" dependencies="{" ".join(map(str, deps))}"/>')
-    lines.append("  </ModelStructure>")
-    lines.append("</fmiModelDescription>")
-    return "\n".join(lines) + "\n"
+                ET.SubElement(model_structure, tag, {"valueReference": str(vr),
+                                                     "dependencies": " ".join(map(str, deps))})
+    tree = ET.ElementTree(root)
+    ET.indent(tree, space="  ")
+    return tree
+
+
+def model_description_xml(model: FmuModel, fmi_version: int, token: str) -> str:
+    """The ``modelDescription.xml`` text of ``model`` for FMI ``fmi_version`` (2 or 3), UTF-8 with declaration.
+
+    See :func:`model_description_tree` for the parameters.
+    """
+    tree = model_description_tree(model, fmi_version, token)
+    body = ET.tostring(tree.getroot(), encoding="unicode")
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + body + "\n"
