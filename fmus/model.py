@@ -40,6 +40,7 @@ import casadi as ca
 import numpy as np
 
 from fmus.variables import Signal, Variable, VariableTable
+from symbolic.units import derivative_unit
 
 __all__ = ["FmuModel", "SolverDefaults", "ModelStructure"]
 
@@ -259,7 +260,7 @@ class FmuModel:
         if not self.is_discrete:
             for j, s in enumerate(self.states):
                 add(name=f"der({s.name})", kind="derivative", causality="local", variability="continuous",
-                    initial="calculated", unit=_der_unit(s.unit), start=None, min=None, max=None,
+                    initial="calculated", unit=derivative_unit(s.unit), start=None, min=None, max=None,
                     description=f"time derivative of {s.name}", derivative_of=x_vr0 + j)
         for s in self.inputs:
             add(name=s.name, kind="input", causality="input", variability=var, initial=None, unit=s.unit,
@@ -362,7 +363,3 @@ class FmuModel:
 def _lim(x: float) -> float | None:
     return None if math.isinf(x) else float(x)
 
-
-def _der_unit(unit: str | None) -> str | None:
-    table = {"m": "m/s", "rad": "rad/s", "m/s": "m/s2", "rad/s": "rad/s2", None: None}
-    return table.get(unit)

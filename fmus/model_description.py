@@ -79,8 +79,10 @@ def model_description_tree(model: FmuModel, fmi_version: int, token: str) -> ET.
     if table.units:
         units = _element(root, "UnitDefinitions")
         for unit in table.units:
+            declared = _element(units, "Unit", name=unit)
             base = table.unit_base(unit)
-            _element(_element(units, "Unit", name=unit), "BaseUnit", **{k: _num(v) for k, v in base.items()})
+            if base is not None:  # a unit of unknown symbols is declared by name only, never dropped
+                _element(declared, "BaseUnit", **{k: _num(v) for k, v in base.items()})
     categories = _element(root, "LogCategories")
     for name, text in LOG_CATEGORIES:
         _element(categories, "Category", name=name, description=text)

@@ -15,31 +15,9 @@ import math
 import re
 from dataclasses import dataclass
 
-__all__ = ["Signal", "Variable", "VariableTable", "UNITS", "KINDS"]
+from symbolic.units import base_unit, canonical_unit
 
-# SI base-unit exponents of the units the toolkit uses (FMI <BaseUnit> attributes).
-UNITS: dict[str, dict[str, int]] = {
-    "s": {"s": 1},
-    "m": {"m": 1},
-    "rad": {"rad": 1},
-    "kg": {"kg": 1},
-    "m/s": {"m": 1, "s": -1},
-    "rad/s": {"rad": 1, "s": -1},
-    "m/s2": {"m": 1, "s": -2},
-    "rad/s2": {"rad": 1, "s": -2},
-    "N": {"kg": 1, "m": 1, "s": -2},
-    "N.m": {"kg": 1, "m": 2, "s": -2},
-    "N.s/m": {"kg": 1, "s": -1},
-    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
-    "J": {"kg": 1, "m": 2, "s": -2},
-    "W": {"kg": 1, "m": 2, "s": -3},
-    "Pa": {"kg": 1, "m": -1, "s": -2},
-    "bar": {"kg": 1, "m": -1, "s": -2},
-    "kg.m2": {"kg": 1, "m": 2},
-    "1/s": {"s": -1},
-    "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
-}
-_UNIT_FACTORS = {"bar": 1e5}
+__all__ = ["Signal", "Variable", "VariableTable", "KINDS"]
 
 # Variable kinds, in value-reference block order; the numbers match fmu_core.h KIND_*.
 KINDS = ("independent", "state", "derivative", "input", "fixed", "tunable", "output")
@@ -56,7 +34,8 @@ class Signal:
     name : str
         Flat FMU name, a C-identifier-like string such as ``pose_X``, ``Qm_3`` or ``q_dot_5``.
     unit : str or None
-        One of :data:`UNITS` (SI); ``None`` for dimensionless.
+        Any unit string (:mod:`symbolic.units`: ``"N.m/A"``, ``"m/s^2"``, ``"kg m2"``...), stored in its
+        canonical spelling (``"m/s2"``); ``None`` or ``""`` for none. A malformed string is an error.
     start : float
         Start value (states, inputs, parameters); ignored for outputs.
     min, max : float
@@ -75,8 +54,8 @@ class Signal:
     def __post_init__(self):
         if not isinstance(self.name, str) or not _NAME.match(self.name):
             raise ValueError(f"signal name must match {_NAME.pattern}, got {self.name!r}")
-        if self.unit is not None and self.unit not in UNITS:
-            raise ValueError(f"signal {self.name}: unit must be one of {sorted(UNITS)} or None, got {self.unit!r}")
+        # frozen: the canonical spelling replaces the one written, so that m/s^2 and m/s2 are one unit
+        object.__setattr__(self, "unit", canonical_unit(self.unit, variable=f"signal {self.name}"))
         for label in ("start", "min", "max"):
             value = getattr(self, label)
             if not isinstance(value, (int, float)) or math.isnan(value):
@@ -170,12 +149,10 @@ class VariableTable:
         return sorted({v.unit for v in self.variables if v.unit is not None})
 
     @staticmethod
-    def unit_base(unit: str) -> dict[str, float]:
-        """Base-unit exponents (and ``factor`` when not 1) of ``unit`` for ``<BaseUnit>``."""
-        base: dict[str, float] = dict(UNITS[unit])
-        if unit in _UNIT_FACTORS:
-            base["factor"] = _UNIT_FACTORS[unit]
-        return base
+    def unit_base(unit: str) -> dict[str, float] | None:
+        """The ``<BaseUnit>`` attributes of ``unit`` (exponents, ``factor`` and ``offset`` where not 1 and 0),
+        or ``None`` for a unit declared without base units (:func:`symbolic.units.base_unit`)."""
+        return base_unit(unit)
 
     # -- C generation ---------------------------------------------------------------------------
     def c_tables(self) -> str:

@@ -186,7 +186,8 @@ def test_bad_model_descriptions_are_rejected_by_name(change, message):
 
 @pytest.mark.parametrize("kwargs, message", [
     (dict(name="a b"), "signal name must match"),
-    (dict(name="x", unit="furlong"), "unit must be one of"),
+    (dict(name="x", unit="m//s"), "signal x: unit 'm//s' is malformed"),
+    (dict(name="x", unit=3.0), "signal x: unit must be a string or None, got 3.0"),
     (dict(name="x", min=1.0, max=0.0), "min = 1.0 must be <= max = 0.0"),
     (dict(name="x", start=math.nan), "start must be a number"),
 ])

@@ -96,3 +96,17 @@ def test_fmi_version_other_than_2_or_3_is_rejected():
 
     with pytest.raises(ValueError, match="fmi_version must be 2 or 3, got 1"):
         model_description_xml(pendulum_model(), 1, "t")
+
+
+def test_pam2_declares_every_unit_of_its_parameter_schema():
+    """No unit of the PAM parameter schema is dropped on the way into the FMU (Pa/V, N/m, s/m, 1 ...)."""
+    from symbolic.pam2 import PARAMETER_NAMES, PARAMETER_UNITS, STATE_NAMES, STATE_UNITS
+    from symbolic.units import canonical_unit
+
+    model = _model("PAM2_Plant")
+    table = model.variable_table()
+    for name, unit in zip(PARAMETER_NAMES + STATE_NAMES, PARAMETER_UNITS + STATE_UNITS):
+        assert table[name].unit == canonical_unit(unit) is not None, name
+    assert table["valve_pressure_gain"].unit == "Pa/V"
+    assert table.unit_base("Pa/V") == {"m": -3, "s": 1, "A": 1}
+    assert table["der(p_1a)"].unit == "Pa/s" and table["der(z_1)"].unit == "1/s"

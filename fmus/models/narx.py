@@ -20,15 +20,14 @@ import casadi as ca
 
 from fmus.build import build_fmus
 from fmus.model import FmuModel
-from fmus.variables import UNITS, Signal
+from fmus.variables import Signal
 
 __all__ = ["narx_model", "build_narx_fmus"]
 
 
 def _unit(units, i):
-    if units is None or i >= len(units):
-        return None
-    return units[i] if units[i] in UNITS else None
+    """The unit of channel ``i`` as the weights dict states it (any unit string, :mod:`symbolic.units`)."""
+    return None if units is None or i >= len(units) else units[i]
 
 
 def _flat(name: str) -> str:

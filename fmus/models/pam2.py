@@ -25,7 +25,7 @@ import math
 import casadi as ca
 
 from fmus.model import FmuModel, SolverDefaults
-from fmus.variables import UNITS, Signal
+from fmus.variables import Signal
 from symbolic.pam2 import (PARAMETER_KEYS, PARAMETER_MIN, PARAMETER_NAMES, PARAMETER_UNITS, STATE_NAMES,
                            STATE_UNITS, PAMArm)
 
@@ -33,14 +33,8 @@ __all__ = ["pam2_model", "build_pam2_fmus", "MODEL_NAME"]
 
 MODEL_NAME = "PAM2_Plant"
 
-_UNIT_MAP = {"N m s/rad": "N.m.s/rad", "N m": "N.m", "kg m^2": "kg.m2", "m/s^2": "m/s2", "1": None}
 _FIXED_SECTIONS = ("muscle", "links")
 _OUTPUT_STATES = STATE_NAMES[:8]
-
-
-def _unit(unit: str | None) -> str | None:
-    unit = _UNIT_MAP.get(unit, unit)
-    return unit if unit in UNITS else None
 
 
 def pam2_model(arm: PAMArm | None = None, solver: SolverDefaults | None = None) -> FmuModel:
@@ -83,8 +77,8 @@ def pam2_model(arm: PAMArm | None = None, solver: SolverDefaults | None = None) 
         lo, hi = (-math.inf, math.inf)
         if name.startswith("p_"):
             lo, hi = -0.01 * p_s, 1.01 * p_s
-        states.append(Signal(name, _unit(unit), start=float(start), min=lo, max=hi, description=state_desc[name]))
-    inputs = tuple(Signal(f"u_{j + 1}", _unit("V"), start=float(arm.params.valve["neutral_voltage"]),
+        states.append(Signal(name, unit, start=float(start), min=lo, max=hi, description=state_desc[name]))
+    inputs = tuple(Signal(f"u_{j + 1}", "V", start=float(arm.params.valve["neutral_voltage"]),
                           min=float(lo_v), max=float(hi_v),
                           description=f"valve voltage of joint {j + 1} [V] (FESTO MPYE-5 set-point)")
                    for j in range(2))
@@ -92,7 +86,7 @@ def pam2_model(arm: PAMArm | None = None, solver: SolverDefaults | None = None) 
     for name, unit, value, lower, (section, key, _) in zip(PARAMETER_NAMES, PARAMETER_UNITS, pvec, PARAMETER_MIN,
                                                             PARAMETER_KEYS):
         lo = lower if math.isfinite(lower) else -math.inf
-        params.append(Signal(name, _unit(unit), start=float(value), min=lo, description=f"{section}.{key} [{unit}]"))
+        params.append(Signal(name, unit, start=float(value), min=lo, description=f"{section}.{key} [{unit}]"))
         if section in _FIXED_SECTIONS:
             fixed.append(name)
     outputs = (Signal("y_1", "rad", description="joint 1 encoder angle"),
