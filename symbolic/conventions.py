@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import casadi as ca
 
+from symbolic.units import derivative_unit
+
 __all__ = [
     "POSE_NAMES",
     "POSE_UNITS",
@@ -30,10 +32,10 @@ __all__ = [
 POSE_NAMES: tuple[str, ...] = ("X", "Y", "Z", "psi", "phi", "theta")
 #: Their SI units.
 POSE_UNITS: tuple[str, ...] = ("m", "m", "m", "rad", "rad", "rad")
-#: Units of the pose rates (the platform twist in pose coordinates).
-VEL_UNITS: tuple[str, ...] = ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s")
-#: Units of the second derivatives of the pose (``m/s2`` is the FMI / UCUM spelling of m/s^2).
-ACC_UNITS: tuple[str, ...] = ("m/s2", "m/s2", "m/s2", "rad/s2", "rad/s2", "rad/s2")
+#: Units of the pose rates (the platform twist in pose coordinates): m/s and rad/s.
+VEL_UNITS: tuple[str, ...] = tuple(derivative_unit(u) for u in POSE_UNITS)
+#: Units of the second derivatives of the pose: m/s2 and rad/s2 (the FMI / Modelica spelling of m/s^2).
+ACC_UNITS: tuple[str, ...] = tuple(derivative_unit(u) for u in VEL_UNITS)
 #: Number of legs (actuated sliders).
 N_LEGS = 6
 

@@ -29,13 +29,15 @@ import numpy as np
 from fmus.build import build_fmus
 from fmus.model import FmuModel, SolverDefaults
 from fmus.variables import Signal
+from symbolic.conventions import ACC_UNITS, N_LEGS, POSE_NAMES, POSE_UNITS, VEL_UNITS
 
 __all__ = ["plant_model", "inverse_dynamics_model", "build_pgk6_fmus", "POSE_SIGNALS", "PARAMETER_NAMES"]
 
-POSE_SIGNALS = ("X", "Y", "Z", "psi", "phi", "theta")
-_POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
-PARAMETER_NAMES = ("payload_mass",) + tuple(f"viscous_{i}" for i in range(1, 7)) + \
-    tuple(f"coulomb_{i}" for i in range(1, 7))
+#: The pose coordinates in the FMU variable names (``pose_X``, ``vel_psi``, ``acc_theta``): those of
+#: :data:`symbolic.conventions.POSE_NAMES`, the one definition.
+POSE_SIGNALS = POSE_NAMES
+PARAMETER_NAMES = ("payload_mass",) + tuple(f"viscous_{i}" for i in range(1, N_LEGS + 1)) + \
+    tuple(f"coulomb_{i}" for i in range(1, N_LEGS + 1))
 _MAX_FORCE = 1.0e5      # N, a generous sanity bound on the motor-force inputs
 _MAX_PAYLOAD = 1.0e3    # kg
 
@@ -60,9 +62,9 @@ def _parameter_signals(params) -> tuple[Signal, ...]:
 
 
 def _pose_signals(prefix: str, start, derivative: int, what: str) -> tuple[Signal, ...]:
-    units = {0: _POSE_UNITS, 1: ("m/s",) * 3 + ("rad/s",) * 3, 2: ("m/s2",) * 3 + ("rad/s2",) * 3}[derivative]
+    units = (POSE_UNITS, VEL_UNITS, ACC_UNITS)[derivative]
     return tuple(Signal(f"{prefix}_{n}", u, float(start[i]), description=f"{what} {n}")
-                 for i, (n, u) in enumerate(zip(POSE_SIGNALS, units)))
+                 for i, (n, u) in enumerate(zip(POSE_NAMES, units)))
 
 
 def _workspace(fn_in_out, pose):
