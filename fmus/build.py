@@ -1,60 +1,55 @@
-"""The build step: FmuModel -> CasADi C + shared FMI glue -> compiled library -> ``.fmu`` (+ golden CSV).
+"""The build step's orchestration: FmuModel -> generated C + shared FMI glue -> compiled library -> cached ``.fmu``.
 
 ``build_fmu(model, fmi_version)`` returns the path of a cached ``<name>_fmi<v>.fmu``:
 
 1. CasADi generates ``mdl_f``, ``mdl_g``, ``mdl_v`` and ``mdl_jvp`` (cse) through
-   :func:`fmus.codegen.generate_c`;
+   :func:`fmus.codegen.generate_sources`;
 2. the variable table becomes ``model_config.h`` (value-reference layout and tables);
-3. the shared glue ``fmus/c/fmi2_glue.c`` or ``fmi3_glue.c`` (which includes ``fmu_core.c``) is
-   compiled with the generated C by :func:`fmus.codegen.compile_shared` with
-   ``-Wall -Wextra -Werror -fvisibility=hidden`` (only the FMI functions are exported), against the
-   FMI headers shipped by fmpy (``fmpy/c-code``);
-4. ``modelDescription.xml``, ``binaries/linux64/<name>.so`` (FMI 2) or
-   ``binaries/x86_64-linux/<name>.so`` (FMI 3), ``sources/`` and ``documentation/`` are zipped.
+3. the shared glue ``fmus/c/fmi2_glue.c`` and ``fmi3_glue.c`` (which include ``fmu_core.c``) are
+   compiled with the generated C into one library by :func:`fmus.codegen.compiled_library` (the one
+   compile function and library cache) with ``-Wall -Wextra -Werror -fvisibility=hidden`` (only
+   the FMI functions are exported), against the FMI headers shipped by fmpy (``fmpy/c-code``);
+4. :mod:`fmus.package` zips it with ``modelDescription.xml``, ``sources/`` and ``documentation/``,
+   and writes the golden reference CSV.
 
-Builds are cached in ``fmus.codegen.cache_dir()/fmu/`` under a content hash of the generated
-C, the glue sources, the model description and the compiler command, so every test and every user
-re-uses a built FMU. Next to each FMU the build writes ``<name>_fmi<v>_ref.csv``: a golden run of
-the *Python/CasADi* model (scipy ``solve_ivp``, rtol 1e-11) over the model's ``default_experiment``
-with inputs and parameters at their start values; the same file is packed as
-``documentation/reference.csv``.
+FMUs are cached in ``fmus.codegen.cache_dir()/fmu/<name>-<hash>/`` under a hash of the generated
+C, the glue sources, both model descriptions, the documentation and the CasADi version; the FMI
+token (``guid`` / ``instantiationToken``) is derived from it. A folder is built under a lock, so
+parallel test workers build each model once, and every file is renamed into place, so nobody sees
+a partial FMU. Next to each FMU lies ``<name>_fmi<v>_ref.csv``, the golden run also packed as
+``documentation/reference.csv`` (see :mod:`fmus.package`).
 
-The 6-PGK FMUs: :func:`build_pgk6_fmus` (see :mod:`fmus.models.pgk6`).
+The 6-PGK FMUs: :func:`fmus.models.pgk6.build_pgk6_fmus`.
 """
 
 from __future__ import annotations
 
-import contextlib
-import csv
-import fcntl
 import hashlib
-import io
-import os
 import shutil
-import sys
-import tempfile
 import zipfile
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 
+from fmus.codegen import cache_dir, compiled_library, file_lock, generate_sources
 from fmus.model import FmuModel
 from fmus.model_description import model_description_xml
+from fmus.package import documentation_html, platform_folder, reference_csv, write_atomically, write_fmu
 
-__all__ = ["build_fmu", "build_fmus", "golden_run", "fmi_headers_dir", "C_FLAGS",
-           "platform_folder"]
+__all__ = ["build_fmu", "build_fmus", "fmi_headers_dir", "C_FLAGS", "platform_folder"]
 
 C_FLAGS = ("-Wall", "-Wextra", "-Werror", "-fvisibility=hidden", "-DCASADI_SYMBOL_EXPORT=")
 _GLUE_DIR = Path(__file__).parent / "c"
-_BUILD_FORMAT = "1"
+_GLUE = ("fmu_core.h", "fmu_core.c", "fmi2_glue.c", "fmi3_glue.c")
+_UNITS = ("model_unit.c", "fmi2_glue.c", "fmi3_glue.c")  # the translation units of an FMU library
+_BUILD_FORMAT = "1"  # bump when the FMU layout changes, to invalidate caches
 # CasADi's generated functions keep parameters they do not use (iw, w, mem); that one warning is
 # silenced for the generated translation unit only. The glue gets the full -Wall -Wextra -Werror.
 _MODEL_UNIT = (
     "/* The CasADi-generated model functions as one translation unit. */\n"
     '#pragma GCC diagnostic ignored "-Wunused-parameter"\n'
     '#include "model_casadi.c"\n'
-)  # bump when the FMU layout changes, to invalidate caches
+)
 
 
 def fmi_headers_dir() -> Path:
@@ -65,13 +60,6 @@ def fmi_headers_dir() -> Path:
     if not (path / "fmi2Functions.h").is_file() or not (path / "fmi3Functions.h").is_file():
         raise RuntimeError(f"FMI headers not found in {path}: install fmpy >= 0.3.22")
     return path
-
-
-def platform_folder(fmi_version: int) -> str:
-    """``binaries/<folder>`` of this platform: ``linux64`` (FMI 2) or ``x86_64-linux`` (FMI 3)."""
-    if sys.platform != "linux":
-        raise RuntimeError(f"FMU builds are implemented for Linux x86_64, not {sys.platform}")
-    return "linux64" if fmi_version == 2 else "x86_64-linux"
 
 
 def _token(digest: str) -> str:
@@ -133,76 +121,6 @@ def _config_header(model: FmuModel, token: str, functions: list[ca.Function]) ->
     return "\n".join(out) + "\n"
 
 
-def golden_run(model: FmuModel) -> tuple[list[str], np.ndarray]:
-    """Reference run of the CasADi model: inputs/parameters at start values, default experiment grid.
-
-    Returns the column names (``time`` then the outputs in value-reference order) and the rows.
-    Continuous models are integrated by scipy ``solve_ivp`` (DOP853, rtol 1e-11, atol 1e-12),
-    discrete ones iterated at their sample instants.
-    """
-    from scipy.integrate import solve_ivp
-
-    table = model.variable_table()
-    t0, t1, h = model.default_experiment
-    n = int(round((t1 - t0) / h))
-    t = t0 + h * np.arange(n + 1)
-    x0 = np.array([s.start for s in model.states], dtype=float)
-    u = np.array([s.start for s in model.inputs], dtype=float)
-    p = np.array([s.start for s in model.parameters], dtype=float)
-    nx = x0.size
-    if nx == 0:
-        xs = np.zeros((t.size, 0))
-    elif model.is_discrete:
-        xs = np.empty((t.size, nx))
-        x = x0.copy()
-        k_done = 0
-        for i, ti in enumerate(t):
-            k_end = int(np.floor((ti - t0) / model.sample_period + 1e-9))
-            while k_done < k_end:
-                x = np.asarray(model.f(x, u, p), dtype=float).ravel()
-                k_done += 1
-            xs[i] = x
-    else:
-        sol = solve_ivp(lambda _t, x: np.asarray(model.f(x, u, p), dtype=float).ravel(), (t0, t[-1]), x0,
-                        method="DOP853", t_eval=t, rtol=1e-11, atol=1e-12)
-        if not sol.success:
-            raise RuntimeError(f"{model.name}: golden run failed: {sol.message}")
-        xs = sol.y.T
-    out_vars = [v for v in table if v.causality == "output"]
-    g_rows = np.array([np.asarray(model.g(x, u, p), dtype=float).ravel() for x in xs]) if t.size else None
-    cols, data = ["time"], [t]
-    x_names = [s.name for s in model.states]
-    y_names = [s.name for s in model.outputs]
-    for v in out_vars:
-        cols.append(v.name)
-        data.append(xs[:, x_names.index(v.name)] if v.kind == "state" else g_rows[:, y_names.index(v.name)])
-    return cols, np.column_stack(data)
-
-
-def _csv_text(cols, rows) -> str:
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(cols)
-    for r in rows:
-        writer.writerow([repr(float(x)) for x in r])
-    return buf.getvalue()
-
-
-def _documentation(model: FmuModel, fmi_version: int) -> str:
-    table = model.variable_table()
-    rows = "\n".join(
-        f"<tr><td>{v.name}</td><td>{v.value_reference}</td><td>{v.causality}</td><td>{v.variability}</td>"
-        f"<td>{v.unit or ''}</td><td>{'' if v.start is None else v.start}</td><td>{v.description}</td></tr>"
-        for v in table)
-    return (f"<html><head><title>{model.name}</title></head><body><h1>{model.name} (FMI {fmi_version}.0, CS + ME)"
-            f"</h1><p>{model.description}</p><p>Generated by pgk-cosim from a CasADi model. doStep solver: "
-            f"parameter <code>solver</code> (1 = RK4 with <code>n_substeps</code>, 2 = Dormand-Prince 5(4) with "
-            f"<code>rel_tol</code>, <code>abs_tol</code>, <code>max_steps</code>; Discard when the tolerance "
-            f"cannot be met). <code>reference.csv</code> holds a golden run of the CasADi model.</p>"
-            f"<table border='1'><tr><th>name</th><th>vr</th><th>causality</th><th>variability</th>"
-            f"<th>unit</th><th>start</th><th>description</th></tr>{rows}</table></body></html>\n")
-
-
 def build_fmu(model: FmuModel, fmi_version: int = 2, out_dir: str | Path | None = None,
               golden: bool = True) -> Path:
     """Build (or fetch from the cache) the FMI ``fmi_version`` CS + ME FMU of ``model``.
@@ -231,49 +149,53 @@ def build_fmu(model: FmuModel, fmi_version: int = 2, out_dir: str | Path | None 
         ``fmi_version`` not 2 or 3, or ``model`` is not an :class:`FmuModel`.
     RuntimeError
         The C compiler failed (the message holds its stderr).
-    """
-    from fmus.codegen import cache_dir
 
+    Examples
+    --------
+    A first-order lag ``x' = (u - x) / tau`` as an FMI 3.0 FMU:
+
+    >>> import casadi as ca, zipfile
+    >>> from fmus import FmuModel, Signal
+    >>> x, u, p = ca.SX.sym("x"), ca.SX.sym("u"), ca.SX.sym("p")
+    >>> lag = FmuModel(name="Lag", f=ca.Function("f", [x, u, p], [(u - x) / p]),
+    ...                g=ca.Function("g", [x, u, p], [x]), states=(Signal("x", "V"),),
+    ...                inputs=(Signal("u", "V", start=1.0),), parameters=(Signal("tau", "s", start=0.1, min=1e-3),),
+    ...                outputs=(Signal("y", "V"),))
+    >>> path = build_fmu(lag, fmi_version=3)          # cached by content hash after the first build
+    >>> path.name
+    'Lag_fmi3.fmu'
+    >>> sorted(n for n in zipfile.ZipFile(path).namelist() if not n.startswith("sources/"))
+    ['binaries/x86_64-linux/Lag.so', 'documentation/index.html', 'documentation/reference.csv', 'modelDescription.xml']
+    """
     if not isinstance(model, FmuModel):
         raise ValueError(f"model must be an FmuModel, got {type(model).__name__}")
     if fmi_version not in (2, 3):
         raise ValueError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
     sources, digest = _sources(model)
     token = _token(digest)
+    sources["model_config.h"] = sources["model_config.h"].replace("{token}", token)
     folder = cache_dir() / "fmu" / f"{model.name}-{digest[:16]}"
     key = f"{model.name}_fmi{fmi_version}"
     fmu_path = folder / f"{key}.fmu"
-    ref_path = folder / f"{model.name}_ref.csv"
+    key_ref = folder / f"{key}_ref.csv"
+
     def stale():
         if not fmu_path.is_file():
             return True
-        return golden and not (fmu_path.with_name(f"{key}_ref.csv").is_file() and _has_reference(fmu_path))
+        return golden and not (key_ref.is_file() and _has_reference(fmu_path))
 
     if stale():
-        folder.mkdir(parents=True, exist_ok=True)
-        with _lock(folder):
+        with file_lock(folder):
             if stale():
-                _pack(model, fmi_version, sources, token, folder, fmu_path, ref_path, golden)
+                _pack(model, fmi_version, sources, token, fmu_path, key_ref, golden)
     if out_dir is None:
         return fmu_path
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(fmu_path, out / fmu_path.name)
-    key_ref = fmu_path.with_name(f"{key}_ref.csv")
     if key_ref.is_file():
         shutil.copyfile(key_ref, out / key_ref.name)
     return out / fmu_path.name
-
-
-@contextlib.contextmanager
-def _lock(folder: Path):
-    """An exclusive lock per build folder: parallel test workers compile each model once."""
-    with open(folder / ".lock", "w") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _has_reference(fmu_path: Path) -> bool:
@@ -281,71 +203,34 @@ def _has_reference(fmu_path: Path) -> bool:
         return "documentation/reference.csv" in zf.namelist()
 
 
-def _pack(model, fmi_version, sources, token, folder, fmu_path, ref_path, golden):
+def _pack(model, fmi_version, sources, token, fmu_path, key_ref, golden):
     """Compile (if needed), write the golden CSV (if asked) and zip the FMU for ``fmi_version``."""
-    lib = _library(model, sources, token, folder)
+    library = compiled_library(model.name, sources, units=_UNITS, include_dirs=(fmi_headers_dir(),),
+                               extra_flags=C_FLAGS)
+    ref_path = fmu_path.with_name(f"{model.name}_ref.csv")  # one golden run serves both FMI versions
     if golden and not ref_path.is_file():
-        _atomic_write(ref_path, _csv_text(*golden_run(model)))
-    with tempfile.TemporaryDirectory(dir=folder) as tmp:
-        tmp_fmu = Path(tmp) / fmu_path.name
-        with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zf:
-            zf.writestr("modelDescription.xml", model_description_xml(model, fmi_version, token))
-            zf.write(lib, f"binaries/{platform_folder(fmi_version)}/{model.name}.so")
-            for name, text in sources.items():
-                zf.writestr(f"sources/{name}", text.replace("{token}", token) if name == "model_config.h" else text)
-            zf.writestr("documentation/index.html", _documentation(model, fmi_version))
-            if ref_path.is_file():
-                zf.write(ref_path, "documentation/reference.csv")
-        if ref_path.is_file():
-            shutil.copyfile(ref_path, Path(tmp) / f"{fmu_path.stem}_ref.csv")
-            os.replace(Path(tmp) / f"{fmu_path.stem}_ref.csv", fmu_path.with_name(f"{fmu_path.stem}_ref.csv"))
-        # rename last: a concurrent builder never sees a partial FMU
-        os.replace(tmp_fmu, fmu_path)
+        write_atomically(ref_path, reference_csv(model))
+    reference = ref_path if ref_path.is_file() else None
+    if reference is not None:
+        write_atomically(key_ref, reference.read_text())
+    # the FMU last: a concurrent reader that sees it also sees its reference CSV
+    write_fmu(fmu_path, model, fmi_version, token, library, sources, reference)
 
 
 def _sources(model: FmuModel) -> tuple[dict[str, str], str]:
     """All C sources of the model's binary (``model_config.h`` with a ``{token}`` placeholder) and their hash."""
-    from fmus.codegen import generate_c
-
     functions = model.c_functions()
-    with tempfile.TemporaryDirectory() as tmp:
-        c_path = generate_c(functions, "model_casadi", Path(tmp))
-        sources = {"model_casadi.c": c_path.read_text(), "model_casadi.h": (Path(tmp) / "model_casadi.h").read_text()}
+    sources = generate_sources(functions, "model_casadi")
     sources["model_unit.c"] = _MODEL_UNIT
     sources["model_config.h"] = _config_header(model, "{token}", functions)
-    for name in ("fmu_core.h", "fmu_core.c", "fmi2_glue.c", "fmi3_glue.c"):
+    for name in _GLUE:
         sources[name] = (_GLUE_DIR / name).read_text()
     hasher = hashlib.sha256()
     for part in (_BUILD_FORMAT, *sources.values(), " ".join(C_FLAGS), model_description_xml(model, 2, "{token}"),
-                 model_description_xml(model, 3, "{token}"), _documentation(model, 2), ca.__version__):
+                 model_description_xml(model, 3, "{token}"), documentation_html(model, 2), ca.__version__):
         hasher.update(part.encode())
         hasher.update(b"\0")
     return sources, hasher.hexdigest()
-
-
-def _library(model: FmuModel, sources: dict[str, str], token: str, folder: Path) -> Path:
-    """Compile (once per model) the shared library holding both the FMI 2.0 and the FMI 3.0 functions."""
-    from fmus.codegen import compile_shared
-
-    lib = folder / f"{model.name}.so"
-    if lib.is_file():
-        return lib
-    with tempfile.TemporaryDirectory(dir=folder) as tmp:
-        src = Path(tmp) / "sources"
-        src.mkdir()
-        for name, text in sources.items():
-            (src / name).write_text(text.replace("{token}", token) if name == "model_config.h" else text)
-        tmp_lib = Path(tmp) / lib.name
-        compile_shared([src / "model_unit.c", src / "fmi2_glue.c", src / "fmi3_glue.c"], tmp_lib,
-                       include_dirs=(src, fmi_headers_dir()), extra_flags=C_FLAGS)
-        os.replace(tmp_lib, lib)
-    return lib
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def build_fmus(model: FmuModel, fmi_versions=(2, 3), out_dir: str | Path | None = None) -> dict[str, Path]:
@@ -354,4 +239,3 @@ def build_fmus(model: FmuModel, fmi_versions=(2, 3), out_dir: str | Path | None 
     if not versions or any(v not in (2, 3) for v in versions):
         raise ValueError(f"fmi_versions must be a non-empty subset of (2, 3), got {fmi_versions!r}")
     return {f"{model.name}_fmi{v}": build_fmu(model, v, out_dir) for v in versions}
-

@@ -1,23 +1,35 @@
-"""The build step of :mod:`symbolic`: casadi Functions -> generated C -> a cached shared library.
+"""C generation, the compiler and the content-hash cache of compiled libraries: the one way generated C is built.
 
-This is the only module of the package with side effects: it writes C into a cache folder,
-runs the system C compiler (``$CC`` or ``cc``) and loads the result with ctypes. Libraries are
-cached by a hash of their generated source and the compiler command, so a second build of the
-same model is a file lookup.
+This is where the build writes files and runs processes (:mod:`symbolic` never does): CasADi's
+code generator emits each Function (built with common subexpression elimination, ``cse=True``)
+together with a batch driver ``<f>_batch`` that evaluates ``N`` samples in one call, with stride
+0 for inputs shared by all samples; :func:`compiled_library` compiles a set of C sources once,
+with the system C compiler (``$CC`` or ``cc``), into ``cache_dir()/lib/<name>-<hash>/``, keyed by
+a hash of the sources and the compiler command, so a second build of the same code is a file
+lookup. Both users go through it: :func:`compile_functions` (the evaluators of
+:class:`symbolic.pgk6.Robot` and the on-line NARX update, loaded with ctypes) and the FMU build
+(:mod:`fmus.build`, the generated model with the FMI glue).
 
-Each Function ``f`` is emitted by CasADi's code generator (the Functions are built with common
-subexpression elimination, ``cse=True``) together with a batch driver ``f_batch`` that evaluates
-``N`` samples in one call, with stride 0 for inputs shared by all samples.
+>>> import casadi as ca, numpy as np
+>>> x = ca.SX.sym("x", 2)
+>>> ev = compile_functions({"sq": ca.Function("doc_sq", [x], [x * x])}, "doc_sq")["sq"]
+>>> ev.call1(np.array([3.0, -2.0]))[0].tolist()
+[9.0, 4.0]
+>>> ev(np.array([[1.0, 2.0], [3.0, 4.0]]), n=2)[0].tolist()
+[[1.0, 4.0], [9.0, 16.0]]
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import fcntl
 import hashlib
 import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -25,14 +37,18 @@ import numpy as np
 
 __all__ = [
     "cache_dir",
+    "c_compiler",
+    "generate_sources",
     "generate_c",
     "compile_shared",
-    "c_compiler",
+    "compiled_library",
+    "file_lock",
     "CompiledFunction",
     "compile_functions",
 ]
 
 _CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
+_CACHE_FORMAT = "2"  # bump when the library cache layout changes, to invalidate old entries
 
 
 def cache_dir() -> Path:
@@ -82,48 +98,46 @@ def _batch_driver(function: ca.Function) -> str:
     return "\n".join(lines)
 
 
-def generate_c(
-    functions: list[ca.Function], name: str, directory: Path, with_forward: bool = False
-) -> Path:
-    """Emit ``functions`` (and their batch drivers) as one C file ``<directory>/<name>.c``.
+def generate_sources(functions: Sequence[ca.Function], name: str, with_forward: bool = False) -> dict[str, str]:
+    """The C of ``functions`` and their batch drivers: ``{"<name>.c": text, "<name>.h": text}``.
 
     Parameters
     ----------
-    functions : list of casadi.Function
+    functions : sequence of casadi.Function
         Named SX Functions; their names become the C symbols.
     name : str
-        Base name of the C file (a valid C identifier).
-    directory : Path
-        Output folder, created if needed.
+        Base name of the files (a valid C identifier).
     with_forward : bool
-        Also emit the first-order forward-mode derivative ``fwd1_<f>`` of each Function
-        (used for FMI directional derivatives).
-
-    Returns
-    -------
-    Path
-        The generated ``.c`` file.
+        Also emit the first-order forward-mode derivative ``fwd1_<f>`` of each Function.
     """
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"})
     for f in functions:
         gen.add(f)
         if with_forward:
             gen.add(f.forward(1))
-    gen.generate(str(directory) + os.sep)
-    c_path = directory / f"{name}.c"
-    with c_path.open("a") as fh:
-        fh.write("\n/* ---- batch drivers (pgk-cosim) ---- */\n")
-        for f in functions:
-            fh.write(_batch_driver(f))
-    return c_path
+    with tempfile.TemporaryDirectory() as tmp:  # CasADi writes files only; they are read back at once
+        gen.generate(tmp + os.sep)
+        c_text = (Path(tmp) / f"{name}.c").read_text()
+        h_text = (Path(tmp) / f"{name}.h").read_text()
+    c_text += "\n/* ---- batch drivers (pgk-cosim) ---- */\n" + "".join(_batch_driver(f) for f in functions)
+    return {f"{name}.c": c_text, f"{name}.h": h_text}
+
+
+def generate_c(
+    functions: list[ca.Function], name: str, directory: Path, with_forward: bool = False
+) -> Path:
+    """Write :func:`generate_sources` into ``directory`` (created if needed); returns ``<directory>/<name>.c``."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    for fname, text in generate_sources(functions, name, with_forward).items():
+        (directory / fname).write_text(text)
+    return directory / f"{name}.c"
 
 
 def compile_shared(
     sources: list[Path], output: Path, include_dirs=(), extra_flags=()
 ) -> Path:
-    """Compile C ``sources`` into the shared library ``output`` with the system compiler.
+    """Compile C ``sources`` into the shared library ``output`` with the system compiler (no cache).
 
     Raises
     ------
@@ -132,13 +146,82 @@ def compile_shared(
     """
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [c_compiler(), *_CFLAGS, *extra_flags]
+    cmd = _compiler_command(extra_flags)
     cmd += [f"-I{d}" for d in include_dirs]
     cmd += [str(s) for s in sources] + ["-o", str(output), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"C compilation failed ({' '.join(cmd)}):\n{proc.stderr}")
     return output
+
+
+def _compiler_command(extra_flags=()) -> list[str]:
+    return [c_compiler(), *_CFLAGS, *extra_flags]
+
+
+@contextlib.contextmanager
+def file_lock(folder: Path):
+    """An exclusive lock on ``folder`` (a ``.lock`` file in it): parallel processes build its content once."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".lock", "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def compiled_library(name: str, sources: Mapping[str, str], units: Sequence[str] | None = None,
+                     include_dirs: Sequence[Path] = (), extra_flags: Sequence[str] = ()) -> Path:
+    """The shared library compiled from ``sources``, built once per content hash: ``cache_dir()/lib/<name>-<hash>/<name>.so``.
+
+    Parameters
+    ----------
+    name : str
+        Library name (a C identifier).
+    sources : mapping
+        File name -> C text of every source and header; they are kept beside the library in ``src/``.
+    units : sequence of str, optional
+        The translation units to compile (names in ``sources``); every ``.c`` file by default.
+    include_dirs : sequence of Path
+        Include folders besides ``src/`` (e.g. the FMI headers).
+    extra_flags : sequence of str
+        Compiler flags added to ``-O2 -fPIC -shared -fno-math-errno``.
+
+    The hash covers the sources, the translation units, the compiler command and the CasADi
+    version. The library is compiled under a lock and renamed into place, so concurrent builders
+    compile it once and never see a partial file.
+
+    Raises
+    ------
+    RuntimeError
+        The compiler failed (the message holds its stderr).
+    """
+    units = [n for n in sources if n.endswith(".c")] if units is None else list(units)
+    missing = [u for u in units if u not in sources]
+    if missing:
+        raise ValueError(f"{name}: translation units {missing} are not among the sources {sorted(sources)}")
+    hasher = hashlib.sha256()
+    for part in (_CACHE_FORMAT, name, *units, " ".join(_compiler_command(extra_flags)), ca.__version__,
+                 *(f"{fname}\0{text}" for fname, text in sorted(sources.items()))):
+        hasher.update(part.encode())
+        hasher.update(b"\0")
+    folder = cache_dir() / "lib" / f"{name}-{hasher.hexdigest()[:20]}"
+    lib = folder / f"{name}.so"
+    if lib.is_file():
+        return lib
+    with file_lock(folder):
+        if not lib.is_file():
+            src = folder / "src"
+            src.mkdir(exist_ok=True)
+            for fname, text in sources.items():
+                (src / fname).write_text(text)
+            tmp_lib = folder / f".{name}.{os.getpid()}.so"
+            compile_shared([src / u for u in units], tmp_lib, include_dirs=(src, *include_dirs),
+                           extra_flags=extra_flags)
+            os.replace(tmp_lib, lib)
+    return lib
 
 
 class CompiledFunction:
@@ -255,7 +338,9 @@ class CompiledFunction:
 
 
 def compile_functions(functions: dict[str, ca.Function], name: str) -> dict[str, CompiledFunction]:
-    """Generate, compile (cached by content hash) and load ``functions``; return their C evaluators.
+    """Generate, compile (cached by content hash, :func:`compiled_library`) and load ``functions``.
+
+    The evaluator backend ``compiled`` of :mod:`symbolic.evaluation`.
 
     Parameters
     ----------
@@ -263,23 +348,12 @@ def compile_functions(functions: dict[str, ca.Function], name: str) -> dict[str,
         Name -> casadi.Function; each Function's own name is its C symbol.
     name : str
         A label for the library file (a C identifier).
+
+    Returns
+    -------
+    dict
+        Name -> :class:`CompiledFunction`.
     """
-    with tempfile.TemporaryDirectory() as tmp:
-        c_path = generate_c(list(functions.values()), name, Path(tmp))
-        source = c_path.read_text()
-    cc = c_compiler()
-    key = hashlib.sha256(
-        (source + "\0" + cc + " " + " ".join(_CFLAGS) + "\0" + ca.__version__).encode()
-    ).hexdigest()[:20]
-    folder = cache_dir() / "lib" / f"{name}-{key}"
-    lib_path = folder / f"{name}.so"
-    if not lib_path.is_file():
-        folder.mkdir(parents=True, exist_ok=True)
-        src = folder / f"{name}.c"
-        src.write_text(source)
-        # Compile to a private name, then rename: concurrent builders never see a partial library.
-        tmp_lib = folder / f".{name}.{os.getpid()}.so"
-        compile_shared([src], tmp_lib)
-        os.replace(tmp_lib, lib_path)
+    lib_path = compiled_library(name, generate_sources(list(functions.values()), name))
     library = ctypes.CDLL(str(lib_path))
-    return {key_: CompiledFunction(library, f) for key_, f in functions.items()}
+    return {key: CompiledFunction(library, f) for key, f in functions.items()}

@@ -93,3 +93,23 @@ def test_bind_evaluates_in_place_on_fixed_buffers(robot):
         f.bind([np.zeros(5)], [q])
     with pytest.raises(TypeError, match="ik binds 1 inputs and 1 outputs, got 2 and 1"):
         f.bind([pose, pose], [q])
+
+
+def test_one_library_cache_serves_evaluators_and_fmus(tmp_path, monkeypatch):
+    """compiled_library is the one compile path: keyed by sources and flags, used by the FMU build too."""
+    monkeypatch.setenv("PGK_COSIM_CACHE", str(tmp_path))
+    sources = {"k.c": "double k_twice(double x) { return 2.0 * x; }\n"}
+    plain = compiled.compiled_library("k", sources)
+    assert plain.parent.parent == tmp_path / "lib" and (plain.parent / "src" / "k.c").read_text() == sources["k.c"]
+    assert compiled.compiled_library("k", sources) == plain                           # a file lookup
+    assert compiled.compiled_library("k", sources, extra_flags=("-DUNUSED=1",)) != plain   # flags are in the key
+    with pytest.raises(ValueError, match=r"k: translation units \['other.c'\] are not among the sources \['k.c'\]"):
+        compiled.compiled_library("k", sources, units=("other.c",))
+
+    from _fmu_helpers import discrete_model
+    from fmus import build_fmu
+
+    fmu = build_fmu(discrete_model(), 2, golden=False)
+    assert fmu.parent.parent == tmp_path / "fmu"
+    assert list((tmp_path / "lib").glob("Filter2-*/Filter2.so"))                       # compiled in the same cache
+    assert not list(fmu.parent.glob("*.so"))

@@ -16,7 +16,7 @@ from scipy.integrate import solve_ivp
 from _fmu_helpers import built, description, discrete_model, get_real, init, instance, pendulum_model, set_int, \
     set_real, vrs
 from fmus import Signal, build_fmu
-from fmus.build import platform_folder
+from fmus.package import platform_folder
 from fmus.model import SolverDefaults
 
 
