@@ -17,12 +17,12 @@ Keys (SI units)::
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, fields, replace
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from symbolic.parameter_files import read_toml, shipped_file
 
 __all__ = ["RobotParameters", "load_parameters", "default_parameters_path", "ParameterError"]
 
@@ -164,7 +164,7 @@ class RobotParameters:
 
 def default_parameters_path() -> Path:
     """Path of the shipped parameter set "PGK-A"."""
-    return Path(str(resources.files("symbolic.pgk6") / "data" / "pgk_a.toml"))
+    return shipped_file("symbolic.pgk6", "pgk_a.toml")
 
 
 def load_parameters(path: str | Path | None = None) -> RobotParameters:
@@ -178,13 +178,7 @@ def load_parameters(path: str | Path | None = None) -> RobotParameters:
         A key is missing, has the wrong shape or an invalid value; the message names the key.
     """
     path = default_parameters_path() if path is None else Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"robot parameter file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML: {exc}") from exc
-    return parameters_from_dict(data, source=str(path))
+    return parameters_from_dict(read_toml(path, "robot parameter file", ParameterError), source=str(path))
 
 
 def parameters_from_dict(data: dict, source: str = "") -> RobotParameters:
