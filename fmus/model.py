@@ -12,23 +12,7 @@ A :class:`FmuModel` is everything the build needs to know about a model, indepen
 Ranges: every state, input and parameter carries ``min``/``max``; setting a value outside, or a
 NaN/inf, is an FMI error that names the variable and the value.
 
-Example (a damped pendulum, built like any other model)::
-
-    import casadi as ca
-    from fmus import FmuModel, Signal, build_fmu
-    x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 2)
-    xdot = ca.vertcat(x[1], -p[0] * ca.sin(x[0]) - p[1] * x[1] + u[0])
-    model = FmuModel(
-        name="Pendulum",
-        f=ca.Function("f", [x, u, p], [xdot]),
-        g=ca.Function("g", [x, u, p], [p[0] * (1 - ca.cos(x[0])) + 0.5 * x[1] ** 2]),
-        states=(Signal("phi", "rad", start=0.5), Signal("omega", "rad/s")),
-        inputs=(Signal("torque", "1/s", min=-10, max=10),),
-        parameters=(Signal("g_over_l", "1/s", start=9.81, min=0, max=100), Signal("damping", "1/s", start=0.1, min=0)),
-        outputs=(Signal("energy", "J"),),
-        state_outputs=("phi", "omega"),
-    )
-    path = build_fmu(model, fmi_version=2)
+An example (a damped pendulum) is in :class:`FmuModel`; :func:`fmus.build.build_fmu` turns it into an FMU.
 """
 
 from __future__ import annotations
@@ -133,6 +117,37 @@ class FmuModel:
         One line for ``modelDescription.xml``.
     default_experiment : tuple
         ``(start_time, stop_time, step_size)`` [s] of the ``DefaultExperiment`` and the golden run.
+
+    Examples
+    --------
+    A damped, driven pendulum, ``phi'' = -g/l sin(phi) - d phi' + torque``, with its energy as output:
+
+    >>> import casadi as ca
+    >>> from fmus import FmuModel, Signal
+    >>> x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 2)
+    >>> xdot = ca.vertcat(x[1], -p[0] * ca.sin(x[0]) - p[1] * x[1] + u[0])
+    >>> model = FmuModel(
+    ...     name="Pendulum",
+    ...     f=ca.Function("f", [x, u, p], [xdot]),
+    ...     g=ca.Function("g", [x, u, p], [p[0] * (1 - ca.cos(x[0])) + 0.5 * x[1] ** 2]),
+    ...     states=(Signal("phi", "rad", start=0.5), Signal("omega", "rad/s")),
+    ...     inputs=(Signal("torque", "rad/s2", min=-10, max=10),),
+    ...     parameters=(Signal("g_over_l", "1/s2", start=9.81, min=0, max=100),
+    ...                 Signal("damping", "1/s", start=0.1, min=0)),
+    ...     outputs=(Signal("energy", "J"),),
+    ...     state_outputs=("phi", "omega"),
+    ... )
+    >>> model.sizes, model.has_model_exchange
+    ((2, 1, 2, 1), True)
+    >>> table = model.variable_table()
+    >>> deps = model.structure().derivatives          # der(omega) feels the torque; der(phi) only omega
+    >>> {table.variables[vr].name: [table.variables[d].name for d in ds] for vr, ds in deps.items()}
+    {'der(phi)': ['omega'], 'der(omega)': ['phi', 'omega', 'torque']}
+    >>> FmuModel(name="Pendulum", g=model.g, states=model.states, inputs=model.inputs,
+    ...          parameters=model.parameters, outputs=model.outputs)
+    Traceback (most recent call last):
+    ...
+    ValueError: Pendulum: f is required when the model has 2 states
     """
 
     name: str

@@ -42,6 +42,17 @@ class Signal:
         Admissible range; setting a value outside is an FMI error naming the variable.
     description : str
         One line for ``modelDescription.xml``.
+
+    Examples
+    --------
+    >>> Signal("acc_Z", "m/s^2", description="platform acceleration Z").unit     # canonical spelling
+    'm/s2'
+    >>> Signal("torque_constant", "N m / A", start=0.05, min=0.0)
+    Signal(name='torque_constant', unit='N.m/A', start=0.05, min=0.0, max=inf, description='')
+    >>> Signal("x", min=1.0, max=0.0)
+    Traceback (most recent call last):
+    ...
+    ValueError: signal x: min = 1.0 must be <= max = 0.0
     """
 
     name: str
@@ -102,6 +113,20 @@ class VariableTable:
     ----------
     variables : sequence of Variable
         In value-reference order (the constructor checks uniqueness and block order).
+
+    Examples
+    --------
+    The table of a model is made by :meth:`fmus.model.FmuModel.variable_table`:
+
+    >>> import casadi as ca
+    >>> from fmus.model import FmuModel
+    >>> x = ca.SX.sym("x")
+    >>> model = FmuModel(name="Decay", f=ca.Function("f", [x, ca.SX(0, 1), ca.SX(0, 1)], [-x]),
+    ...                  g=ca.Function("g", [x, ca.SX(0, 1), ca.SX(0, 1)], [x]),
+    ...                  states=(Signal("x", "m", start=1.0),), outputs=(Signal("y", "m"),))
+    >>> table = model.variable_table()
+    >>> table.names[:4], table.vr("y"), table["der(x)"].unit
+    (('time', 'x', 'der(x)', 'y'), 3, 'm/s')
     """
 
     def __init__(self, variables):

@@ -34,6 +34,16 @@ def rk4(f: Callable, t, x, h, substeps: int = 1):
     Returns
     -------
     The state at ``t + h``, of the type ``f`` returns.
+
+    Examples
+    --------
+    The same call discretises a casadi expression (here one step of the harmonic oscillator):
+
+    >>> import casadi as ca
+    >>> x, h = ca.SX.sym("x", 2), ca.SX.sym("h")
+    >>> step = ca.Function("step", [x, h], [rk4(lambda t, x: ca.vertcat(x[1], -x[0]), 0.0, x, h)])
+    >>> [round(float(v), 12) for v in step([1.0, 0.0], 0.1).nonzeros()]
+    [0.995004166667, -0.099833333333]
     """
     if not isinstance(substeps, int) or substeps < 1:
         raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")

@@ -1,4 +1,4 @@
-"""Physics of the 2-axis PAM arm (symbolic/pam2/model.py): muscle law, equilibrium, symmetry, energy, integration, errors."""
+"""Physics of the 2-axis PAM arm (symbolic/pam2/): muscle law, equilibrium, symmetry, energy, integration, errors."""
 
 from __future__ import annotations
 
@@ -350,8 +350,10 @@ def test_docstring_examples_run():
     import doctest
 
     import cosim.identification.prbs
-    import symbolic.pam2
+    import symbolic.pam2.arm
+    import symbolic.pam2.model
+    import symbolic.pam2.parameters
 
-    for module in (symbolic.pam2, cosim.identification.prbs):
-        failed, _ = doctest.testmod(module)
-        assert failed == 0, module.__name__
+    for module in (symbolic.pam2.parameters, symbolic.pam2.model, symbolic.pam2.arm, cosim.identification.prbs):
+        failed, attempted = doctest.testmod(module)
+        assert failed == 0 and attempted > 0, module.__name__

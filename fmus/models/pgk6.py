@@ -15,10 +15,14 @@ parameters (``payload_mass`` [kg], ``viscous_i`` [N s/m], ``coulomb_i`` [N], i =
     no states, direct feedthrough; inputs ``pose_*``, ``vel_*``, ``acc_*``; outputs ``Qm_1..Qm_6``
     [N] (eqs. (1)-(4)) and ``q_1..q_6`` [m].
 
->>> from fmus.models.pgk6 import build_pgk6_fmus
->>> paths = build_pgk6_fmus()                      # doctest: +SKIP
->>> sorted(paths)                                   # doctest: +SKIP
-['PGK6_InverseDynamics_fmi2', 'PGK6_InverseDynamics_fmi3', 'PGK6_Plant_fmi2', 'PGK6_Plant_fmi3']
+>>> plant = plant_model()
+>>> plant.sizes                                    # (nx, nu, np, ny)
+(12, 6, 13, 15)
+>>> [s.name for s in plant.inputs][:3], plant.states[9].name, plant.states[9].unit
+(['Qm_1', 'Qm_2', 'Qm_3'], 'vel_psi', 'rad/s')
+
+``build_pgk6_fmus()`` builds both models for FMI 2.0 and 3.0 and returns
+``{"PGK6_Plant_fmi2": Path, "PGK6_Plant_fmi3": Path, "PGK6_InverseDynamics_fmi2": Path, ...}``.
 """
 
 from __future__ import annotations

@@ -58,6 +58,21 @@ class PAMArm:
     params : PAMParameters
         A validated parameter set (:func:`load_parameters`).
 
+    Examples
+    --------
+    A valve step: valve 1 above its neutral 5 V inflates the agonist of joint 1, which turns (rad):
+
+    >>> import numpy as np
+    >>> arm = PAMArm.default()
+    >>> u = np.column_stack([np.full(40, 6.0), np.full(40, 5.0)])
+    >>> sim = arm.simulate(u, dt=0.05)
+    >>> sim.x.shape, bool(sim.x[-1, 0] > 0.05)
+    ((40, 10), True)
+    >>> arm.check_voltages([12.0, 5.0])
+    Traceback (most recent call last):
+    ...
+    ValueError: u[0, 0] (u_1) = 12.0 V is outside the valve range [0.0, 10.0] V
+
     Attributes
     ----------
     functions : dict[str, casadi.Function]

@@ -67,6 +67,19 @@ def kinematics_functions(params: RobotParameters) -> dict[str, ca.Function]:
         ``"actuators"``: (pose, vel) -> (q, q_dot);
         ``"fk_residual"``: (pose, q) -> (residual, d_residual), the left side of (1) for given ``q``
         and its Jacobian with respect to the pose, used by forward kinematics.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from symbolic.pgk6.parameters import load_parameters
+    >>> params = load_parameters()
+    >>> fns = kinematics_functions(params)
+    >>> q = np.asarray(fns["ik"](params.home_pose)).ravel()
+    >>> round(float(q[0]), 4)                                     # q_home of PGK-A [m]
+    0.1802
+    >>> J, J_inv = (np.asarray(m) for m in fns["jacobian"](params.home_pose))
+    >>> bool(np.allclose(J @ J_inv, np.eye(6), atol=1e-12))
+    True
     """
     pose = ca.SX.sym("pose", 6)
     vel = ca.SX.sym("vel", 6)

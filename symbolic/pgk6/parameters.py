@@ -176,6 +176,16 @@ def load_parameters(path: str | Path | None = None) -> RobotParameters:
         The file does not exist.
     ParameterError
         A key is missing, has the wrong shape or an invalid value; the message names the key.
+
+    Examples
+    --------
+    >>> params = load_parameters()
+    >>> params.name, params.total_mass, params.home_pose.tolist()
+    ('PGK-A', 6.0, [0.0, 0.0, 0.55, 0.0, 0.0, 0.0])
+    >>> params.with_changes(payload_mass=-1.0)
+    Traceback (most recent call last):
+    ...
+    symbolic.pgk6.parameters.ParameterError: inertia.payload_mass must be non-negative, got -1.0
     """
     path = default_parameters_path() if path is None else Path(path)
     return parameters_from_dict(read_toml(path, "robot parameter file", ParameterError), source=str(path))

@@ -52,6 +52,23 @@ class Robot:
     -----
     ``payload_mass``, ``viscous`` and ``coulomb`` are inputs of the dynamics Functions, so they can
     be changed per call (keyword arguments) without rebuilding; they default to ``params``.
+
+    Examples
+    --------
+    Forward kinematics inverts the inverse kinematics, and the motor forces that the inverse
+    dynamics gives produce the acceleration they were computed for (eqs. (1)-(4)):
+
+    >>> import numpy as np
+    >>> robot = Robot.default()
+    >>> pose = robot.params.home_pose + np.array([0.01, -0.02, 0.01, 0.05, 0.0, -0.03])
+    >>> bool(np.allclose(robot.fk(robot.ik(pose)), pose, rtol=0, atol=1e-12))
+    True
+    >>> vel, acc = np.full(6, 0.1), np.array([0.5, 0.0, -0.3, 1.0, 0.2, 0.0])
+    >>> Qm = robot.inverse_dynamics(pose, vel, acc)
+    >>> Qm.shape, bool(np.allclose(robot.forward_dynamics(pose, vel, Qm), acc, rtol=0, atol=1e-9))
+    ((6,), True)
+    >>> robot.inverse_dynamics(np.tile(pose, (4, 1)), vel, acc).shape    # a batch of 4 samples
+    (4, 6)
     """
 
     def __init__(self, params: RobotParameters, *, evaluator=None):

@@ -88,7 +88,15 @@ def _time_law(tau):
 
 
 def shape_samples(elevation: float, shape: TrajectoryShape = TrajectoryShape()):
-    """``t, pose, vel, acc`` of one trajectory on the surface ``Z = elevation`` (analytic derivatives)."""
+    """``t, pose, vel, acc`` of one trajectory on the surface ``Z = elevation`` (analytic derivatives).
+
+    >>> import numpy as np
+    >>> t, pose, vel, acc = shape_samples(0.54)
+    >>> t.size, float(t[1] - t[0]), pose[0].tolist()          # 2001 samples at 10 ms, from the surface's origin
+    (2001, 0.01, [0.0, 0.0, 0.54, 0.0, 0.0, 0.0])
+    >>> bool(np.abs(vel[[0, -1]]).max() == 0.0 and np.abs(acc[[0, -1]]).max() < 1e-12)   # rest to rest
+    True
+    """
     if shape.samples < 2 or shape.duration <= 0:
         raise ValueError(f"need samples >= 2 and duration > 0, got {shape.samples}, {shape.duration}")
     n = shape.samples
