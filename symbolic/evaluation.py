@@ -12,7 +12,8 @@ Functions into *evaluators*: objects with
 A backend is ``backend(functions: dict[str, casadi.Function], label: str) -> dict[str, evaluator]``.
 Two exist:
 
-- :func:`interpreted` (here): CasADi's own virtual machine, pure, slow (tens of µs per call);
+- :func:`interpreted` (here): CasADi's own virtual machine, pure, and slower than compiled C (the
+  benchmark ``benchmarks/bench_pgk6.py`` measures both);
 - the generated, compiled C of :func:`fmus.codegen.compile_functions`, registered under the entry-point
   group :data:`EVALUATOR_GROUP` by the package's ``pyproject.toml``. It is found at run time through
   the entry point, so :mod:`symbolic` never imports :mod:`fmus` (the import direction stays one way).
