@@ -305,35 +305,40 @@ class FmuModel:
                 description="DOPRI5 step budget per communication step (exceeded: Discard)")
         return VariableTable(vs)
 
+    def _input_vrs(self, with_parameters: bool) -> tuple[list[int], ...]:
+        """Value references of the states and inputs (and parameters): the inputs (x, u, p) of every Function."""
+        table = self.variable_table()
+        groups = [[v.value_reference for v in table.of_kind("state")],
+                  [v.value_reference for v in table.of_kind("input")]]
+        if with_parameters:
+            groups.append([v.value_reference for v in table.of_kind("fixed", "tunable")][: len(self.parameters)])
+        return tuple(groups)
+
+    @staticmethod
+    def _dependencies(fn: ca.Function, groups: tuple[list[int], ...]) -> list[list[int]]:
+        """Per output row of ``fn``, the sorted value references (of ``groups``, one per input) it depends on."""
+        rows: list[list[int]] = [[] for _ in range(fn.numel_out(0))]
+        for i, vrs in enumerate(groups):
+            if not vrs:
+                continue
+            sp = fn.jac_sparsity(0, i)
+            dense = np.array(ca.DM(sp, 1)).reshape(sp.size1(), sp.size2())
+            for j, row in enumerate(rows):
+                row += [vrs[c] for c in np.nonzero(dense[j])[0]]
+        return [sorted(row) for row in rows]
+
     def structure(self) -> ModelStructure:
         """The ModelStructure dependencies from the CasADi Jacobian sparsity patterns."""
         table = self.variable_table()
-        x_vrs = [v.value_reference for v in table.of_kind("state")]
-        u_vrs = [v.value_reference for v in table.of_kind("input")]
-        p_vrs = [v.value_reference for v in table.of_kind("fixed", "tunable")][: len(self.parameters)]
         dx_vrs = [v.value_reference for v in table.of_kind("derivative")]
         y_vrs = [v.value_reference for v in table.of_kind("output")]
-
-        def deps(fn, row, with_p):
-            out = []
-            for i, vrs in enumerate((x_vrs, u_vrs, p_vrs) if with_p else (x_vrs, u_vrs)):
-                if not vrs:
-                    continue
-                sp = fn.jac_sparsity(0, i)
-                cols = np.nonzero(np.array(ca.DM(sp, 1)).reshape(sp.size1(), sp.size2())[row])[0]
-                out += [vrs[c] for c in cols]
-            return sorted(out)
-
-        outputs = {}
-        for name in self.state_outputs:
-            vr = table.vr(name)
-            outputs[vr] = [vr]
-        for j, vr in enumerate(y_vrs):
-            outputs[vr] = deps(self.g, j, False)
+        xu, xup = self._input_vrs(False), self._input_vrs(True)
+        outputs = {table.vr(name): [table.vr(name)] for name in self.state_outputs}
+        outputs.update(zip(y_vrs, self._dependencies(self.g, xu)))
         outputs = dict(sorted(outputs.items()))
-        derivatives = {vr: deps(self.f, j, False) for j, vr in enumerate(dx_vrs)}
-        initial = {vr: deps(self.f, j, True) for j, vr in enumerate(dx_vrs)}
-        initial.update({vr: deps(self.g, j, True) for j, vr in enumerate(y_vrs)})
+        derivatives = dict(zip(dx_vrs, self._dependencies(self.f, xu))) if dx_vrs else {}
+        initial = dict(zip(dx_vrs, self._dependencies(self.f, xup))) if dx_vrs else {}
+        initial.update(zip(y_vrs, self._dependencies(self.g, xup)))
         return ModelStructure(outputs=outputs, derivatives=derivatives, initial_unknowns=dict(sorted(initial.items())))
 
     def c_functions(self) -> list[ca.Function]:
@@ -360,19 +365,7 @@ class FmuModel:
         """Per validity margin, the value references of the states and inputs it depends on (for the log line)."""
         if self.valid is None:
             return []
-        table = self.variable_table()
-        x_vrs = [v.value_reference for v in table.of_kind("state")]
-        u_vrs = [v.value_reference for v in table.of_kind("input")]
-        result = []
-        for j in range(self.n_valid):
-            row = []
-            for i, vrs in enumerate((x_vrs, u_vrs)):
-                if vrs:
-                    sp = self.valid.jac_sparsity(0, i)
-                    dense = np.array(ca.DM(sp, 1)).reshape(sp.size1(), sp.size2())
-                    row += [vrs[c] for c in np.nonzero(dense[j])[0]]
-            result.append(sorted(row))
-        return result
+        return self._dependencies(self.valid, self._input_vrs(False))
 
 
 def _lim(x: float) -> float | None:
