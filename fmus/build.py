@@ -24,14 +24,13 @@ The 6-PGK FMUs: :func:`fmus.models.pgk6.build_pgk6_fmus`.
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 import zipfile
 from pathlib import Path
 
 import casadi as ca
 
-from fmus.codegen import cache_dir, compiled_library, file_lock, generate_sources
+from fmus.codegen import cache_dir, compiled_library, content_hash, file_lock, generate_sources
 from fmus.model import FmuModel
 from fmus.model_description import model_description_xml
 from fmus.package import documentation_html, platform_folder, reference_csv, write_atomically, write_fmu
@@ -225,12 +224,10 @@ def _sources(model: FmuModel) -> tuple[dict[str, str], str]:
     sources["model_config.h"] = _config_header(model, "{token}", functions)
     for name in _GLUE:
         sources[name] = (_GLUE_DIR / name).read_text()
-    hasher = hashlib.sha256()
-    for part in (_BUILD_FORMAT, *sources.values(), " ".join(C_FLAGS), model_description_xml(model, 2, "{token}"),
-                 model_description_xml(model, 3, "{token}"), documentation_html(model, 2), ca.__version__):
-        hasher.update(part.encode())
-        hasher.update(b"\0")
-    return sources, hasher.hexdigest()
+    digest = content_hash(_BUILD_FORMAT, *sources.values(), " ".join(C_FLAGS),
+                          model_description_xml(model, 2, "{token}"), model_description_xml(model, 3, "{token}"),
+                          documentation_html(model, 2), ca.__version__)
+    return sources, digest
 
 
 def build_fmus(model: FmuModel, fmi_versions=(2, 3), out_dir: str | Path | None = None) -> dict[str, Path]:

@@ -42,6 +42,7 @@ __all__ = [
     "generate_c",
     "compile_shared",
     "compiled_library",
+    "content_hash",
     "file_lock",
     "CompiledFunction",
     "compile_functions",
@@ -155,6 +156,15 @@ def compile_shared(
     return output
 
 
+def content_hash(*parts: str) -> str:
+    """The SHA-256 hex digest of ``parts``, each terminated by a NUL (so that ``("ab", "c") != ("a", "bc")``)."""
+    hasher = hashlib.sha256()
+    for part in parts:
+        hasher.update(part.encode())
+        hasher.update(b"\0")
+    return hasher.hexdigest()
+
+
 def _compiler_command(extra_flags=()) -> list[str]:
     return [c_compiler(), *_CFLAGS, *extra_flags]
 
@@ -174,7 +184,7 @@ def file_lock(folder: Path):
 
 def compiled_library(name: str, sources: Mapping[str, str], units: Sequence[str] | None = None,
                      include_dirs: Sequence[Path] = (), extra_flags: Sequence[str] = ()) -> Path:
-    """The shared library compiled from ``sources``, built once per content hash: ``cache_dir()/lib/<name>-<hash>/<name>.so``.
+    """The shared library compiled from ``sources``, once per content hash: ``cache_dir()/lib/<name>-<hash>/<name>.so``.
 
     Parameters
     ----------
@@ -202,12 +212,9 @@ def compiled_library(name: str, sources: Mapping[str, str], units: Sequence[str]
     missing = [u for u in units if u not in sources]
     if missing:
         raise ValueError(f"{name}: translation units {missing} are not among the sources {sorted(sources)}")
-    hasher = hashlib.sha256()
-    for part in (_CACHE_FORMAT, name, *units, " ".join(_compiler_command(extra_flags)), ca.__version__,
-                 *(f"{fname}\0{text}" for fname, text in sorted(sources.items()))):
-        hasher.update(part.encode())
-        hasher.update(b"\0")
-    folder = cache_dir() / "lib" / f"{name}-{hasher.hexdigest()[:20]}"
+    key = content_hash(_CACHE_FORMAT, name, *units, " ".join(_compiler_command(extra_flags)), ca.__version__,
+                       *(f"{fname}\0{text}" for fname, text in sorted(sources.items())))
+    folder = cache_dir() / "lib" / f"{name}-{key[:20]}"
     lib = folder / f"{name}.so"
     if lib.is_file():
         return lib

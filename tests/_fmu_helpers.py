@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import csv
 import functools
+import io
 import shutil
 import tempfile
 
@@ -72,6 +74,17 @@ def built(name: str, fmi_version: int):
     from fmus.models.pgk6 import build_pgk6_fmus
 
     return build_pgk6_fmus(fmi_versions=(fmi_version,))[f"{name}_fmi{fmi_version}"]
+
+
+def parse_reference(text: str) -> tuple[list[str], np.ndarray]:
+    """Columns and rows of a reference CSV (a golden run: ``time`` then the outputs)."""
+    rows = list(csv.reader(io.StringIO(text)))
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+def reference_beside(path) -> tuple[list[str], np.ndarray]:
+    """The golden run written beside the FMU at ``path`` (``<name>_fmi<v>_ref.csv``)."""
+    return parse_reference(path.with_name(path.stem + "_ref.csv").read_text())
 
 
 @functools.lru_cache(maxsize=None)

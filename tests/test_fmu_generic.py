@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import math
 import zipfile
 
@@ -13,8 +12,8 @@ from fmpy import simulate_fmu
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
-from _fmu_helpers import built, description, discrete_model, get_real, init, instance, pendulum_model, set_int, \
-    set_real, vrs
+from _fmu_helpers import built, description, discrete_model, get_real, init, instance, pendulum_model, \
+    reference_beside, set_int, set_real, vrs
 from fmus import Signal, build_fmu
 from fmus.package import platform_folder
 from fmus.model import SolverDefaults
@@ -52,12 +51,6 @@ def test_model_structure_declares_direct_feedthrough_truthfully(version):
     assert kinds["g_over_l"] == ("parameter", "fixed") and kinds["damping"] == ("parameter", "tunable")
 
 
-def _golden(path):
-    with open(path.with_name(path.stem + "_ref.csv")) as fh:
-        rows = list(csv.reader(fh))
-    return rows[0], np.array(rows[1:], dtype=float)
-
-
 def _pendulum_reference(t, x0=(0.5, 0.0), u=0.0, g_over_l=9.81, damping=0.1):
     sol = solve_ivp(lambda _t, x: [x[1], -g_over_l * math.sin(x[0]) - damping * x[1] + u], (t[0], t[-1]), x0,
                     method="DOP853", t_eval=t, rtol=1e-12, atol=1e-13)
@@ -66,7 +59,7 @@ def _pendulum_reference(t, x0=(0.5, 0.0), u=0.0, g_over_l=9.81, damping=0.1):
 
 @pytest.mark.parametrize("version", [2, 3])
 def test_golden_csv_is_an_independent_solution_of_the_pendulum(version):
-    cols, rows = _golden(built("Pendulum", version))
+    cols, rows = reference_beside(built("Pendulum", version))
     assert cols == ["time", "phi", "omega", "energy", "power"]
     ref = _pendulum_reference(rows[:, 0])
     np.testing.assert_allclose(rows[:, 1:3], ref, rtol=0, atol=1e-8)
@@ -79,7 +72,7 @@ def test_golden_csv_is_an_independent_solution_of_the_pendulum(version):
 @pytest.mark.parametrize("solver", ["rk4", "dopri5"])
 def test_co_simulation_matches_the_golden_run(version, solver):
     path = built("Pendulum", version)
-    cols, rows = _golden(path)
+    cols, rows = reference_beside(path)
     start = {"solver": 1, "n_substeps": 4} if solver == "rk4" else {"solver": 2, "rel_tol": 1e-11, "abs_tol": 1e-12}
     res = simulate_fmu(str(path), fmi_type="CoSimulation", stop_time=1.0, output_interval=1e-2,
                        start_values=start, output=cols[1:])
@@ -92,7 +85,7 @@ def test_co_simulation_matches_the_golden_run(version, solver):
 @pytest.mark.parametrize("version", [2, 3])
 def test_model_exchange_matches_the_golden_run(version):
     path = built("Pendulum", version)
-    cols, rows = _golden(path)
+    cols, rows = reference_beside(path)
     res = simulate_fmu(str(path), fmi_type="ModelExchange", stop_time=1.0, output_interval=1e-2,
                        solver="CVode", relative_tolerance=1e-10, output=cols[1:])
     for k, name in enumerate(cols[1:], start=1):

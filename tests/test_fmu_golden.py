@@ -21,14 +21,14 @@ then review ``git diff tests/golden/`` and commit it with the change.
 
 from __future__ import annotations
 
-import csv
-import io
 import os
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from _fmu_helpers import parse_reference
 
 GOLDEN = Path(__file__).parent / "golden"
 RTOL = 1e-8
@@ -45,11 +45,6 @@ def _build(name: str, version: int) -> Path:
     from fmus.models.pgk6 import build_pgk6_fmus
 
     return build_pgk6_fmus(fmi_versions=(version,))[f"{name}_fmi{version}"]
-
-
-def _parse(text: str) -> tuple[list[str], np.ndarray]:
-    rows = list(csv.reader(io.StringIO(text)))
-    return rows[0], np.array(rows[1:], dtype=float)
 
 
 def _value(x: float) -> str:
@@ -69,11 +64,11 @@ def _golden_text(cols: list[str], data: np.ndarray) -> str:
 @pytest.mark.parametrize("version", [2, 3])
 def test_packed_golden_run_equals_the_committed_file(name, version):
     with zipfile.ZipFile(_build(name, version)) as zf:
-        cols, data = _parse(zf.read("documentation/reference.csv").decode())
+        cols, data = parse_reference(zf.read("documentation/reference.csv").decode())
     path = GOLDEN / f"{name}_ref.csv"
     if _REGENERATE:
         path.write_text(_golden_text(cols, data))
-    want_cols, want = _parse(path.read_text())
+    want_cols, want = parse_reference(path.read_text())
     assert cols == want_cols
     assert data.shape == want.shape
     np.testing.assert_array_equal(data[:, 0], want[:, 0])          # the time grid is computed, t0 + k h
@@ -101,7 +96,7 @@ def test_pam2_step_response_equals_the_committed_file():
     path = GOLDEN / "PAM2_Plant_step_ref.csv"
     if _REGENERATE:
         path.write_text(_golden_text(cols, data))
-    want_cols, want = _parse(path.read_text())
+    want_cols, want = parse_reference(path.read_text())
     assert cols == want_cols and data.shape == want.shape
     assert np.ptp(want[:, cols.index("q_1")]) > 0.05                 # the arm really moves (rad)
     for k, col in enumerate(cols[1:], start=1):
@@ -117,7 +112,7 @@ def test_golden_files_are_the_short_standard_runs():
     assert sorted(p.name for p in GOLDEN.glob("*.csv")) == sorted([f"{m}_ref.csv" for m in MODELS]
                                                                   + ["PAM2_Plant_step_ref.csv"])
     for model in (plant_model(), inverse_dynamics_model(), pam2_model()):
-        cols, data = _parse((GOLDEN / f"{model.name}_ref.csv").read_text())
+        cols, data = parse_reference((GOLDEN / f"{model.name}_ref.csv").read_text())
         t0, t1, h = model.default_experiment
         assert data.shape[0] == round((t1 - t0) / h) + 1 and data[-1, 0] == pytest.approx(t1, rel=1e-12)
         assert cols == ["time"] + [v.name for v in model.variable_table() if v.causality == "output"]

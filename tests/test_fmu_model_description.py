@@ -1,4 +1,4 @@
-"""modelDescription.xml of the shipped models: schema-valid for fmpy, and every attribute read back equals the variable table."""
+"""modelDescription.xml of the shipped models: schema-valid for fmpy, every attribute read back as the variable table."""
 
 from __future__ import annotations
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import functools
 
 import numpy as np
@@ -12,7 +11,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
-from _fmu_helpers import built, description, get_real, init, instance, set_int, set_real, vrs
+from _fmu_helpers import built, description, get_real, init, instance, reference_beside, set_int, set_real, vrs
 from fmus.models.pgk6 import POSE_SIGNALS
 
 VERSIONS = [2, 3]
@@ -117,10 +116,7 @@ def test_plant_trajectory_matches_a_tight_scipy_solution(version, solver):
 
 
 def _golden(name):
-    path = built(name, 2)
-    with open(path.with_name(path.stem + "_ref.csv")) as fh:
-        rows = list(csv.reader(fh))
-    return rows[0], np.array(rows[1:], dtype=float)
+    return reference_beside(built(name, 2))
 
 
 def test_golden_run_of_the_plant_is_the_robot_model():

@@ -1,4 +1,4 @@
-"""The 2-axis pneumatic-artificial-muscle arm of seed 001: parameters (TOML), the model as casadi Functions, :class:`PAMArm`.
+"""The 2-axis pneumatic-artificial-muscle arm of seed 001: parameters (TOML), casadi Functions, :class:`PAMArm`.
 
 - :mod:`symbolic.pam2.parameters`: the schema, :class:`PAMParameters`, loading and validation;
 - :mod:`symbolic.pam2.model`: the physics as named casadi Functions, and the sampled RK4 step;
