@@ -4,10 +4,12 @@ Any CasADi model becomes a standard FMU through one entry point:
 
 1. describe it as an :class:`FmuModel` (:mod:`fmus.model`): the Functions
    ``f(x, u, p) -> xdot`` (or ``x[k+1]`` with ``sample_period``) and ``g(x, u, p) -> y``, one
-   :class:`Signal` (name, SI unit, start, min, max, description) per scalar of x, u, p and y,
+   :class:`Signal` (name, unit, start, min, max, description) per scalar of x, u, p and y, the unit
+   any string of the vocabulary :mod:`symbolic.units` (``"N.m/A"``, ``"m/s^2"`` -> ``"m/s2"``),
    optionally a validity hook ``valid(x, u, p) -> margins`` (valid iff all ``>= 0``);
-2. ``build_fmu(model, fmi_version=2 or 3, out_dir=None) -> Path`` compiles and zips it (cached by
-   content hash in ``fmus.codegen.cache_dir()``) and writes a golden reference CSV beside it.
+2. ``build_fmu(model, fmi_version=2 or 3, out_dir=None) -> Path`` compiles it (:mod:`fmus.codegen`,
+   cached by content hash in ``fmus.codegen.cache_dir()``), zips it (:mod:`fmus.package`) and writes
+   a golden reference CSV beside it (:mod:`fmus.build` orchestrates).
 
 Example: a damped pendulum (the same path serves ``PAM2_Plant`` and ``NARX_<name>``)::
 
@@ -20,8 +22,8 @@ Example: a damped pendulum (the same path serves ``PAM2_Plant`` and ``NARX_<name
     model = FmuModel(
         name="Pendulum", f=f, g=g,
         states=(Signal("phi", "rad", start=0.5), Signal("omega", "rad/s")),
-        inputs=(Signal("torque", "1/s", min=-10, max=10),),
-        parameters=(Signal("g_over_l", "1/s", start=9.81, min=0), Signal("damping", "1/s", start=0.1, min=0)),
+        inputs=(Signal("torque", "rad/s2", min=-10, max=10),),
+        parameters=(Signal("g_over_l", "1/s2", start=9.81, min=0), Signal("damping", "1/s", start=0.1, min=0)),
         outputs=(Signal("energy", "J"),),
         state_outputs=("phi", "omega"),       # states that are also FMU outputs
     )

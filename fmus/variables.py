@@ -1,7 +1,7 @@
 """The FMU variable table: the single source of names, value references, causality, units and ranges.
 
 From one :class:`VariableTable` are generated the FMI 2.0 and FMI 3.0 ``modelDescription.xml``
-(:mod:`fmus.model_description`), the C value-reference layout (:meth:`VariableTable.c_header`) and
+(:mod:`fmus.model_description`), the C value-reference tables (:meth:`VariableTable.c_tables`) and
 the Python names (:attr:`VariableTable.names`, :meth:`VariableTable.vr`).
 
 Value references are laid out in blocks so that the shared C core can address every block by an
