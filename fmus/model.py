@@ -12,23 +12,7 @@ A :class:`FmuModel` is everything the build needs to know about a model, indepen
 Ranges: every state, input and parameter carries ``min``/``max``; setting a value outside, or a
 NaN/inf, is an FMI error that names the variable and the value.
 
-Example (a damped pendulum, built like any other model)::
-
-    import casadi as ca
-    from fmus import FmuModel, Signal, build_fmu
-    x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 2)
-    xdot = ca.vertcat(x[1], -p[0] * ca.sin(x[0]) - p[1] * x[1] + u[0])
-    model = FmuModel(
-        name="Pendulum",
-        f=ca.Function("f", [x, u, p], [xdot]),
-        g=ca.Function("g", [x, u, p], [p[0] * (1 - ca.cos(x[0])) + 0.5 * x[1] ** 2]),
-        states=(Signal("phi", "rad", start=0.5), Signal("omega", "rad/s")),
-        inputs=(Signal("torque", "1/s", min=-10, max=10),),
-        parameters=(Signal("g_over_l", "1/s", start=9.81, min=0, max=100), Signal("damping", "1/s", start=0.1, min=0)),
-        outputs=(Signal("energy", "J"),),
-        state_outputs=("phi", "omega"),
-    )
-    path = build_fmu(model, fmi_version=2)
+An example (a damped pendulum) is in :class:`FmuModel`; :func:`fmus.build.build_fmu` turns it into an FMU.
 """
 
 from __future__ import annotations
@@ -40,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from fmus.variables import Signal, Variable, VariableTable
+from symbolic.units import derivative_unit
 
 __all__ = ["FmuModel", "SolverDefaults", "ModelStructure"]
 
@@ -132,6 +117,37 @@ class FmuModel:
         One line for ``modelDescription.xml``.
     default_experiment : tuple
         ``(start_time, stop_time, step_size)`` [s] of the ``DefaultExperiment`` and the golden run.
+
+    Examples
+    --------
+    A damped, driven pendulum, ``phi'' = -g/l sin(phi) - d phi' + torque``, with its energy as output:
+
+    >>> import casadi as ca
+    >>> from fmus import FmuModel, Signal
+    >>> x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 2)
+    >>> xdot = ca.vertcat(x[1], -p[0] * ca.sin(x[0]) - p[1] * x[1] + u[0])
+    >>> model = FmuModel(
+    ...     name="Pendulum",
+    ...     f=ca.Function("f", [x, u, p], [xdot]),
+    ...     g=ca.Function("g", [x, u, p], [p[0] * (1 - ca.cos(x[0])) + 0.5 * x[1] ** 2]),
+    ...     states=(Signal("phi", "rad", start=0.5), Signal("omega", "rad/s")),
+    ...     inputs=(Signal("torque", "rad/s2", min=-10, max=10),),
+    ...     parameters=(Signal("g_over_l", "1/s2", start=9.81, min=0, max=100),
+    ...                 Signal("damping", "1/s", start=0.1, min=0)),
+    ...     outputs=(Signal("energy", "J"),),
+    ...     state_outputs=("phi", "omega"),
+    ... )
+    >>> model.sizes, model.has_model_exchange
+    ((2, 1, 2, 1), True)
+    >>> table = model.variable_table()
+    >>> deps = model.structure().derivatives          # der(omega) feels the torque; der(phi) only omega
+    >>> {table.variables[vr].name: [table.variables[d].name for d in ds] for vr, ds in deps.items()}
+    {'der(phi)': ['omega'], 'der(omega)': ['phi', 'omega', 'torque']}
+    >>> FmuModel(name="Pendulum", g=model.g, states=model.states, inputs=model.inputs,
+    ...          parameters=model.parameters, outputs=model.outputs)
+    Traceback (most recent call last):
+    ...
+    ValueError: Pendulum: f is required when the model has 2 states
     """
 
     name: str
@@ -259,7 +275,7 @@ class FmuModel:
         if not self.is_discrete:
             for j, s in enumerate(self.states):
                 add(name=f"der({s.name})", kind="derivative", causality="local", variability="continuous",
-                    initial="calculated", unit=_der_unit(s.unit), start=None, min=None, max=None,
+                    initial="calculated", unit=derivative_unit(s.unit), start=None, min=None, max=None,
                     description=f"time derivative of {s.name}", derivative_of=x_vr0 + j)
         for s in self.inputs:
             add(name=s.name, kind="input", causality="input", variability=var, initial=None, unit=s.unit,
@@ -289,35 +305,40 @@ class FmuModel:
                 description="DOPRI5 step budget per communication step (exceeded: Discard)")
         return VariableTable(vs)
 
+    def _input_vrs(self, with_parameters: bool) -> tuple[list[int], ...]:
+        """Value references of the states and inputs (and parameters): the inputs (x, u, p) of every Function."""
+        table = self.variable_table()
+        groups = [[v.value_reference for v in table.of_kind("state")],
+                  [v.value_reference for v in table.of_kind("input")]]
+        if with_parameters:
+            groups.append([v.value_reference for v in table.of_kind("fixed", "tunable")][: len(self.parameters)])
+        return tuple(groups)
+
+    @staticmethod
+    def _dependencies(fn: ca.Function, groups: tuple[list[int], ...]) -> list[list[int]]:
+        """Per output row of ``fn``, the sorted value references (of ``groups``, one per input) it depends on."""
+        rows: list[list[int]] = [[] for _ in range(fn.numel_out(0))]
+        for i, vrs in enumerate(groups):
+            if not vrs:
+                continue
+            sp = fn.jac_sparsity(0, i)
+            dense = np.array(ca.DM(sp, 1)).reshape(sp.size1(), sp.size2())
+            for j, row in enumerate(rows):
+                row += [vrs[c] for c in np.nonzero(dense[j])[0]]
+        return [sorted(row) for row in rows]
+
     def structure(self) -> ModelStructure:
         """The ModelStructure dependencies from the CasADi Jacobian sparsity patterns."""
         table = self.variable_table()
-        x_vrs = [v.value_reference for v in table.of_kind("state")]
-        u_vrs = [v.value_reference for v in table.of_kind("input")]
-        p_vrs = [v.value_reference for v in table.of_kind("fixed", "tunable")][: len(self.parameters)]
         dx_vrs = [v.value_reference for v in table.of_kind("derivative")]
         y_vrs = [v.value_reference for v in table.of_kind("output")]
-
-        def deps(fn, row, with_p):
-            out = []
-            for i, vrs in enumerate((x_vrs, u_vrs, p_vrs) if with_p else (x_vrs, u_vrs)):
-                if not vrs:
-                    continue
-                sp = fn.jac_sparsity(0, i)
-                cols = np.nonzero(np.array(ca.DM(sp, 1)).reshape(sp.size1(), sp.size2())[row])[0]
-                out += [vrs[c] for c in cols]
-            return sorted(out)
-
-        outputs = {}
-        for name in self.state_outputs:
-            vr = table.vr(name)
-            outputs[vr] = [vr]
-        for j, vr in enumerate(y_vrs):
-            outputs[vr] = deps(self.g, j, False)
+        xu, xup = self._input_vrs(False), self._input_vrs(True)
+        outputs = {table.vr(name): [table.vr(name)] for name in self.state_outputs}
+        outputs.update(zip(y_vrs, self._dependencies(self.g, xu)))
         outputs = dict(sorted(outputs.items()))
-        derivatives = {vr: deps(self.f, j, False) for j, vr in enumerate(dx_vrs)}
-        initial = {vr: deps(self.f, j, True) for j, vr in enumerate(dx_vrs)}
-        initial.update({vr: deps(self.g, j, True) for j, vr in enumerate(y_vrs)})
+        derivatives = dict(zip(dx_vrs, self._dependencies(self.f, xu))) if dx_vrs else {}
+        initial = dict(zip(dx_vrs, self._dependencies(self.f, xup))) if dx_vrs else {}
+        initial.update(zip(y_vrs, self._dependencies(self.g, xup)))
         return ModelStructure(outputs=outputs, derivatives=derivatives, initial_unknowns=dict(sorted(initial.items())))
 
     def c_functions(self) -> list[ca.Function]:
@@ -344,25 +365,9 @@ class FmuModel:
         """Per validity margin, the value references of the states and inputs it depends on (for the log line)."""
         if self.valid is None:
             return []
-        table = self.variable_table()
-        x_vrs = [v.value_reference for v in table.of_kind("state")]
-        u_vrs = [v.value_reference for v in table.of_kind("input")]
-        result = []
-        for j in range(self.n_valid):
-            row = []
-            for i, vrs in enumerate((x_vrs, u_vrs)):
-                if vrs:
-                    sp = self.valid.jac_sparsity(0, i)
-                    dense = np.array(ca.DM(sp, 1)).reshape(sp.size1(), sp.size2())
-                    row += [vrs[c] for c in np.nonzero(dense[j])[0]]
-            result.append(sorted(row))
-        return result
+        return self._dependencies(self.valid, self._input_vrs(False))
 
 
 def _lim(x: float) -> float | None:
     return None if math.isinf(x) else float(x)
 
-
-def _der_unit(unit: str | None) -> str | None:
-    table = {"m": "m/s", "rad": "rad/s", "m/s": "m/s2", "rad/s": "rad/s2", None: None}
-    return table.get(unit)

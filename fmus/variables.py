@@ -1,7 +1,7 @@
 """The FMU variable table: the single source of names, value references, causality, units and ranges.
 
 From one :class:`VariableTable` are generated the FMI 2.0 and FMI 3.0 ``modelDescription.xml``
-(:mod:`fmus.model_description`), the C value-reference layout (:meth:`VariableTable.c_header`) and
+(:mod:`fmus.model_description`), the C value-reference tables (:meth:`VariableTable.c_tables`) and
 the Python names (:attr:`VariableTable.names`, :meth:`VariableTable.vr`).
 
 Value references are laid out in blocks so that the shared C core can address every block by an
@@ -15,31 +15,9 @@ import math
 import re
 from dataclasses import dataclass
 
-__all__ = ["Signal", "Variable", "VariableTable", "UNITS", "KINDS"]
+from symbolic.units import base_unit, canonical_unit
 
-# SI base-unit exponents of the units the toolkit uses (FMI <BaseUnit> attributes).
-UNITS: dict[str, dict[str, int]] = {
-    "s": {"s": 1},
-    "m": {"m": 1},
-    "rad": {"rad": 1},
-    "kg": {"kg": 1},
-    "m/s": {"m": 1, "s": -1},
-    "rad/s": {"rad": 1, "s": -1},
-    "m/s2": {"m": 1, "s": -2},
-    "rad/s2": {"rad": 1, "s": -2},
-    "N": {"kg": 1, "m": 1, "s": -2},
-    "N.m": {"kg": 1, "m": 2, "s": -2},
-    "N.s/m": {"kg": 1, "s": -1},
-    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
-    "J": {"kg": 1, "m": 2, "s": -2},
-    "W": {"kg": 1, "m": 2, "s": -3},
-    "Pa": {"kg": 1, "m": -1, "s": -2},
-    "bar": {"kg": 1, "m": -1, "s": -2},
-    "kg.m2": {"kg": 1, "m": 2},
-    "1/s": {"s": -1},
-    "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
-}
-_UNIT_FACTORS = {"bar": 1e5}
+__all__ = ["Signal", "Variable", "VariableTable", "KINDS"]
 
 # Variable kinds, in value-reference block order; the numbers match fmu_core.h KIND_*.
 KINDS = ("independent", "state", "derivative", "input", "fixed", "tunable", "output")
@@ -56,13 +34,25 @@ class Signal:
     name : str
         Flat FMU name, a C-identifier-like string such as ``pose_X``, ``Qm_3`` or ``q_dot_5``.
     unit : str or None
-        One of :data:`UNITS` (SI); ``None`` for dimensionless.
+        Any unit string (:mod:`symbolic.units`: ``"N.m/A"``, ``"m/s^2"``, ``"kg m2"``...), stored in its
+        canonical spelling (``"m/s2"``); ``None`` or ``""`` for none. A malformed string is an error.
     start : float
         Start value (states, inputs, parameters); ignored for outputs.
     min, max : float
         Admissible range; setting a value outside is an FMI error naming the variable.
     description : str
         One line for ``modelDescription.xml``.
+
+    Examples
+    --------
+    >>> Signal("acc_Z", "m/s^2", description="platform acceleration Z").unit     # canonical spelling
+    'm/s2'
+    >>> Signal("torque_constant", "N m / A", start=0.05, min=0.0)
+    Signal(name='torque_constant', unit='N.m/A', start=0.05, min=0.0, max=inf, description='')
+    >>> Signal("x", min=1.0, max=0.0)
+    Traceback (most recent call last):
+    ...
+    ValueError: signal x: min = 1.0 must be <= max = 0.0
     """
 
     name: str
@@ -75,8 +65,8 @@ class Signal:
     def __post_init__(self):
         if not isinstance(self.name, str) or not _NAME.match(self.name):
             raise ValueError(f"signal name must match {_NAME.pattern}, got {self.name!r}")
-        if self.unit is not None and self.unit not in UNITS:
-            raise ValueError(f"signal {self.name}: unit must be one of {sorted(UNITS)} or None, got {self.unit!r}")
+        # frozen: the canonical spelling replaces the one written, so that m/s^2 and m/s2 are one unit
+        object.__setattr__(self, "unit", canonical_unit(self.unit, variable=f"signal {self.name}"))
         for label in ("start", "min", "max"):
             value = getattr(self, label)
             if not isinstance(value, (int, float)) or math.isnan(value):
@@ -123,6 +113,20 @@ class VariableTable:
     ----------
     variables : sequence of Variable
         In value-reference order (the constructor checks uniqueness and block order).
+
+    Examples
+    --------
+    The table of a model is made by :meth:`fmus.model.FmuModel.variable_table`:
+
+    >>> import casadi as ca
+    >>> from fmus.model import FmuModel
+    >>> x = ca.SX.sym("x")
+    >>> model = FmuModel(name="Decay", f=ca.Function("f", [x, ca.SX(0, 1), ca.SX(0, 1)], [-x]),
+    ...                  g=ca.Function("g", [x, ca.SX(0, 1), ca.SX(0, 1)], [x]),
+    ...                  states=(Signal("x", "m", start=1.0),), outputs=(Signal("y", "m"),))
+    >>> table = model.variable_table()
+    >>> table.names[:4], table.vr("y"), table["der(x)"].unit
+    (('time', 'x', 'der(x)', 'y'), 3, 'm/s')
     """
 
     def __init__(self, variables):
@@ -170,12 +174,10 @@ class VariableTable:
         return sorted({v.unit for v in self.variables if v.unit is not None})
 
     @staticmethod
-    def unit_base(unit: str) -> dict[str, float]:
-        """Base-unit exponents (and ``factor`` when not 1) of ``unit`` for ``<BaseUnit>``."""
-        base: dict[str, float] = dict(UNITS[unit])
-        if unit in _UNIT_FACTORS:
-            base["factor"] = _UNIT_FACTORS[unit]
-        return base
+    def unit_base(unit: str) -> dict[str, float] | None:
+        """The ``<BaseUnit>`` attributes of ``unit`` (exponents, ``factor`` and ``offset`` where not 1 and 0),
+        or ``None`` for a unit declared without base units (:func:`symbolic.units.base_unit`)."""
+        return base_unit(unit)
 
     # -- C generation ---------------------------------------------------------------------------
     def c_tables(self) -> str:
