@@ -11,6 +11,8 @@ from cosim.experiments.pam import pipeline as pam
 from cosim.identification.narx import NARX
 from cosim.identification.onnx import load_onnx
 
+from _pam_track import track
+
 
 @pytest.fixture(scope="module")
 def experiment():
@@ -205,18 +207,18 @@ def test_feedforward_from_the_inverse_model_tracks_better_than_none(scenario):
 
 def test_feedforward_improves_on_the_pid_alone(scenario):
     ref = scenario.reference
-    none = pam.track(scenario.arm, ref, gains=None)
-    ff = pam.track(scenario.arm, ref, u_ff=scenario.u_ff, gains=None)
-    pid = pam.track(scenario.arm, ref)
-    both = pam.track(scenario.arm, ref, u_ff=scenario.u_ff)
-    ideal = pam.track(scenario.arm, ref, u_ff=ref.u_ideal, gains=None)
+    none = track(scenario.arm, ref, gains=None)
+    ff = track(scenario.arm, ref, u_ff=scenario.u_ff, gains=None)
+    pid = track(scenario.arm, ref, gains=pam.PID_GAINS)
+    both = track(scenario.arm, ref, u_ff=scenario.u_ff, gains=pam.PID_GAINS)
+    ideal = track(scenario.arm, ref, u_ff=ref.u_ideal, gains=None)
     np.testing.assert_allclose(ideal.rms, 0.0, atol=1e-12)  # the loop reproduces the reference run
     np.testing.assert_allclose(ff.y, scenario.arm.simulate(scenario.u_ff, ref.dt, substeps=20).y[:, :2])
     assert np.all(pid.rms < 0.5 * none.rms)
     assert np.all(both.rms < 0.7 * pid.rms)
     assert np.all((both.u >= 0) & (both.u <= 10))
     with pytest.raises(ValueError, match=r"u_ff\[0, 0\] \(u_1\) = 11.0 V is outside the valve range"):
-        pam.track(scenario.arm, ref, u_ff=np.full((len(ref.t), 2), 11.0))
+        track(scenario.arm, ref, u_ff=np.full((len(ref.t), 2), 11.0), gains=pam.PID_GAINS)
 
 
 def test_scenario_accepts_a_saved_model(written):

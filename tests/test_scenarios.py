@@ -91,11 +91,12 @@ def test_pam_feedforward_against_pid_alone(tmp_path):
     assert np.all(rms["feedforward+pid"] < rms["pid"]), rms          # the inverse model helps the PID
     assert np.all(rms["feedforward+pid"] < rms["feedforward"]), rms  # and feedback helps the inverse model
     assert (tmp_path / "pam_feedforward.png").is_file()
-    # the co-simulation (FMU + PID block through the master) agrees with the plain Python loop of cosim.experiments.pam.pipeline.track
-    from cosim.experiments.pam.pipeline import PIDGains, scenario_d, track
+    # the co-simulation (FMU + PID block through the master) agrees with a plain Python loop of the arm
+    from _pam_track import track
+    from cosim.experiments.pam.pipeline import PID_GAINS, scenario_d
 
     sc = scenario_d(duration=20.0)
-    plain = track(sc.arm, sc.reference, u_ff=None, gains=PIDGains()).rms
+    plain = track(sc.arm, sc.reference, u_ff=None, gains=PID_GAINS).rms
     np.testing.assert_allclose(rms["pid"], plain, rtol=0.05)
 
 

@@ -10,6 +10,13 @@ from LQR (``control.lqr``) or pole placement (``control.place``); the control la
 
 with ``ff = Qm0`` for "PD alone", the inverse-dynamics forces of the reference for computed-torque
 feedforward, or the NARX estimate for NARX feedforward.
+
+>>> from symbolic.pgk6 import Robot
+>>> gains = design_pd(Robot.default(), method="place", bandwidth=20.0)
+>>> gains.Kp.shape, gains.Kd.shape
+((6, 6), (6, 6))
+>>> np.sort(gains.poles.real)[[0, -1]].round(6).tolist()     # the placed poles: -30 to -20 rad/s
+[-30.0, -20.0]
 """
 
 from __future__ import annotations
@@ -20,11 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from cosim.runtime.blocks import Block, Port, Status
+from symbolic.conventions import POSE_UNITS, VEL_UNITS
 
-__all__ = ["PDGains", "PDBlock", "linearize_at_home", "design_pd", "pd_block", "POSE_UNITS", "VEL_UNITS"]
-
-POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
-VEL_UNITS = ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s")
+__all__ = ["PDGains", "PDBlock", "linearize_at_home", "design_pd", "pd_block"]
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ simulated plant :class:`symbolic.pam2.PAMArm`, and every network is a :class:`co
    100 iterations on 40-80 s and validated on 0-40 s, as in section 3 of seed 001.
 3. **Report** (:func:`write_report`): MSSE and maximum error beside the paper's figures, SNR
    one-step and free-run, the weights laid out like Table 2, and the differences.
-4. **Feedforward** (:func:`pam_reference`, :func:`feedforward`, :func:`scenario_d`,
-   :func:`track`): the identified inverse model turned into voltages for a reference motion,
+4. **Feedforward** (:func:`pam_reference`, :func:`feedforward`, :func:`scenario_d`):
+   the identified inverse model turned into voltages for a reference motion,
    alone, with a PID, against the PID alone (co-simulation scenario d). On PAM2-A (APRBS-trained
    model, 40 s reference) the RMS angle errors are: none 0.043/0.059 rad, feedforward alone
    0.013/0.016, PID alone 0.0066/0.0077, feedforward + PID 0.0030/0.0024 rad (joint 1/2).
@@ -75,6 +75,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.control.pid import PIDGains
 from cosim.identification import metrics
 from cosim.io import (
     atomic_write_bytes,
@@ -103,15 +104,12 @@ __all__ = [
     "evaluate",
     "weights_table",
     "write_report",
-    "pid_voltage",
     "PAMReference",
     "pam_reference",
     "feedforward",
     "PAMScenario",
     "scenario_d",
-    "PIDGains",
-    "TrackingResult",
-    "track",
+    "PID_GAINS",
 ]
 
 #: Sampling period of the experiment [s] (see the module docstring).
@@ -687,69 +685,6 @@ def scenario_d(model=None, arm: PAMArm | None = None, **reference_options) -> PA
     return PAMScenario(arm=arm, reference=reference, model=model, u_ff=feedforward(model, reference))
 
 
-@dataclass(frozen=True)
-class PIDGains:
-    """Discrete PID on each joint, ``u = u_ff + Kp e + Ki sum(e) h + Kd (e(k) - e(k-1)) / h`` with
-    ``e = y_ref - y`` [rad]. The defaults (Kp 5 V/rad, Ki 20 V/(rad s), Kd 0) were tuned on PAM2-A
-    at h = 0.1 s over Kp in {2, 5, 10}, Ki in {0, 5, 20}, Kd in {0, 0.2}: the best PID alone."""
-
-    kp: tuple[float, float] = (5.0, 5.0)
-    ki: tuple[float, float] = (20.0, 20.0)
-    kd: tuple[float, float] = (0.0, 0.0)
-
-
-def pid_voltage(u_ff, e, e_prev, integral, gains: PIDGains | None, h: float, limits, first: bool = False):
-    """One sample of the joint PID of :class:`PIDGains` on top of the feedforward ``u_ff`` [V].
-
-    ``e = y_ref - y`` [rad] now, ``e_prev`` one sample earlier, ``integral`` the sum of past
-    ``e h``. The voltage is clipped to ``limits`` and the integrator holds while a joint is
-    saturated (anti-windup). Returns ``(u, integral_next)``; ``gains=None`` is no feedback.
-    """
-    if gains is None:
-        return np.clip(u_ff, *limits), integral
-    kp, ki, kd = (np.asarray(g, dtype=float) for g in (gains.kp, gains.ki, gains.kd))
-    d = np.zeros_like(e) if first else (e - e_prev) / h
-    raw = u_ff + kp * e + ki * (integral + e * h) + kd * d
-    u = np.clip(raw, *limits)
-    return u, np.where(raw == u, integral + e * h, integral)
-
-
-@dataclass(frozen=True)
-class TrackingResult:
-    """A tracking run: ``y[k]`` [rad] measured at ``t[k]``, ``u[k]`` [V] applied after it, and the
-    RMS angle error per joint [rad]."""
-
-    t: np.ndarray
-    y: np.ndarray
-    u: np.ndarray
-    rms: np.ndarray
-
-
-def track(arm: PAMArm, reference: PAMReference, *, u_ff=None, gains: PIDGains | None = PIDGains(),
-          substeps: int = 20) -> TrackingResult:
-    """Run the arm along ``reference`` with feedforward ``u_ff`` (N, 2) [V] (None: 5 V), PID
-    feedback ``gains`` (None: open loop), or both - the comparison of scenario d. The voltage is
-    clipped to the valve range; the integrator stops while a joint is saturated (anti-windup).
-    """
-    n = len(reference.t)
-    h = reference.dt
-    ff = np.full((n, 2), 5.0) if u_ff is None else arm.check_voltages(u_ff, "u_ff")
-    if ff.shape != (n, 2):
-        raise ValueError(f"u_ff must have shape ({n}, 2) like the reference, got {ff.shape}")
-    lo, hi = arm.voltage_range
-    step = arm.step_function(substeps)
-    out = arm.functions["outputs"]
-    p = arm.parameter_vector
-    x = arm.rest_state()
-    integral = np.zeros(2)
-    e_prev = np.zeros(2)
-    ys, us = np.empty((n, 2)), np.empty((n, 2))
-    for k in range(n):
-        y = np.asarray(out(x, ff[k], p)).ravel()[:2]
-        e = reference.y_ref[k, :2] - y
-        u, integral = pid_voltage(ff[k], e, e_prev, integral, gains, h, (lo, hi), first=(k == 0))
-        e_prev = e
-        ys[k], us[k] = y, u
-        x = np.asarray(step(x, u, p, h)).ravel()
-    rms = np.sqrt(np.mean((ys - reference.y_ref[:, :2]) ** 2, axis=0))
-    return TrackingResult(t=reference.t.copy(), y=ys, u=us, rms=rms)
+#: The joint PID of scenario d (:class:`cosim.control.pid.PIDGains`, V/rad, V/(rad s), V s/rad), picked on PAM2-A
+#: at h = 0.1 s from Kp in {2, 5, 10}, Ki in {0, 5, 20}, Kd in {0, 0.2} as the best PID alone.
+PID_GAINS = PIDGains(kp=(5.0, 5.0), ki=(20.0, 20.0), kd=(0.0, 0.0))

@@ -4,29 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.runtime.blocks import FMUBlock, Port, PythonBlock, TableSource
+from cosim.control.pid import pid_block
+from cosim.runtime.blocks import FMUBlock, TableSource
 from cosim.io.outputs import output_dir, write_json, write_markdown
 from cosim.runtime.system import System
 from cosim.runtime.results import tracking_rms
+from symbolic.pam2 import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS
 
 __all__ = ["pam_feedforward"]
 
-
-def _pam_pid_block(gains, h: float, limits) -> PythonBlock:
-    """The joint PID of :func:`cosim.experiments.pam.pipeline.pid_voltage` as a discrete block; state ``[integral(2), e_prev(2), started]``."""
-    from cosim.experiments.pam.pipeline import pid_voltage
-
-    def law(x, u):
-        y, y_ref, u_ff = u[0:2], u[3:5], u[6:8]
-        e = y_ref - y
-        v, integral = pid_voltage(u_ff, e, x[2:4], x[0:2], gains, h, limits, first=x[4] == 0.0)
-        return v, np.concatenate([integral, e, [1.0]])
-
-    return PythonBlock(
-        "pid", kind="discrete", x0=np.zeros(5),
-        outfcn=lambda t, x, u, p: law(x, u)[0], updfcn=lambda t, x, u, p: law(x, u)[1],
-        inputs=[Port("y", 3, ("rad", "rad", "N")), Port("y_ref", 3, ("rad", "rad", "N")), Port("u_ff", 2, "V")],
-        outputs=[Port("u", 2, "V")])
+#: The arm's sensors y_1, y_2 (joint angles) and y_F (force); the PID acts on the two angles.
+_SENSORS, _SENSOR_UNITS = OUTPUT_NAMES[:3], OUTPUT_UNITS[:3]
 
 
 def pam_feedforward(out=None, *, progress: bool = True, duration: float = 40.0) -> dict:
@@ -34,10 +22,10 @@ def pam_feedforward(out=None, *, progress: bool = True, duration: float = 40.0) 
 
     Three controllers drive the ``PAM2_Plant`` FMU through the master: the identified inverse
     model's voltages alone (open loop, :func:`cosim.experiments.pam.pipeline.scenario_d`), the joint PID alone
-    (:class:`cosim.experiments.pam.pipeline.PIDGains`, feedforward held at the neutral 5 V), and feedforward + PID.
+    (:data:`cosim.experiments.pam.pipeline.PID_GAINS`, feedforward held at the neutral 5 V), and feedforward + PID.
     Reports the RMS error between the reached and the reference joint angles of each.
     """
-    from cosim.experiments.pam.pipeline import PIDGains, scenario_d
+    from cosim.experiments.pam.pipeline import PID_GAINS, scenario_d
     from fmus.models.pam2 import build_pam2_fmus
 
     out = output_dir(out, "pam-feedforward")
@@ -46,18 +34,19 @@ def pam_feedforward(out=None, *, progress: bool = True, duration: float = 40.0) 
     ref = sc.reference
     n = len(ref.t) - 1
     limits = sc.arm.voltage_range
-    variants = {"feedforward": (sc.u_ff, None), "pid": (np.full_like(sc.u_ff, 5.0), PIDGains()),
-                "feedforward+pid": (sc.u_ff, PIDGains())}
+    variants = {"feedforward": (sc.u_ff, None), "pid": (np.full_like(sc.u_ff, 5.0), PID_GAINS),
+                "feedforward+pid": (sc.u_ff, PID_GAINS)}
     rms, runs = {}, {}
     for label, (u_ff, gains) in variants.items():
         ff = TableSource("ff", ref.t, {"u": u_ff, "y_ref": ref.y_ref},
-                         units={"u": "V", "y_ref": ("rad", "rad", "N")})
-        arm = FMUBlock(path, "arm", ports={"u": ["u_1", "u_2"], "y": ["y_1", "y_2", "y_F"]})
+                         units={"u": "V", "y_ref": _SENSOR_UNITS})
+        arm = FMUBlock(path, "arm", ports={"u": list(INPUT_NAMES), "y": list(_SENSORS)})
         blocks = [ff, arm]
         if gains is None:
             links = [("ff.u", "arm.u")]
         else:
-            blocks.append(_pam_pid_block(gains, ref.dt, limits))
+            blocks.append(pid_block("pid", gains, ref.dt, limits, measured_units=_SENSOR_UNITS,
+                                    output_unit=INPUT_UNITS[0]))
             links = [("arm.y", "pid.y"), ("ff.y_ref", "pid.y_ref"), ("ff.u", "pid.u_ff"), ("pid.u", "arm.u")]
         # Jacobi: the voltage of t_k is held over [t_k, t_k+1) (Gauss-Seidel would hand the arm u_ff[k+1])
         res = System(blocks, links).run(t_end=n * ref.dt, h=ref.dt, method="jacobi", progress=progress,
