@@ -62,5 +62,19 @@ def test_csv_and_npz_round_trip(paper_trajs, tmp_path):
     header = (tmp_path / "trajectory_1.csv").read_text().splitlines()[0]
     assert header.startswith("t [s],X [m],Y [m],Z [m],psi [rad],phi [rad],theta [rad],X_dot [m/s]")
     assert header.endswith("Qm_6 [N]")
+    assert "X_ddot [m/s2]" in header and "theta_ddot [rad/s2]" in header    # the canonical spelling
     with np.load(tmp_path / "trajectories.npz") as z:
         np.testing.assert_array_equal(z["Qm"][4], paper_trajs[4].Qm)
+        assert "acc=m/s2,m/s2,m/s2,rad/s2,rad/s2,rad/s2" in z["__units__"].tolist()
+
+
+def test_a_trajectory_file_in_other_units_is_refused(paper_trajs, tmp_path):
+    write_trajectories(paper_trajs[:1], tmp_path)
+    path = tmp_path / "trajectory_1.csv"
+    text = path.read_text()
+    path.write_text(text.replace("X [m]", "X [mm]", 1))
+    with pytest.raises(ValueError, match=r"trajectory_1.csv: column unit\(s\) X \[mm\] \(expected \[m\]\)"):
+        load_trajectory(path)
+    path.write_text(text.replace("Qm_6 [N]", "Qm_7 [N]", 1))
+    with pytest.raises(ValueError, match=r"missing trajectory column\(s\) \['Qm_6'\]"):
+        load_trajectory(path)

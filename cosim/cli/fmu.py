@@ -31,13 +31,16 @@ def add_parser(subparsers) -> None:
 
 
 def _build(args) -> int:
+    from cosim.io import atomic_output_dir, relocate
     from fmus.models.pgk6 import build_pgk6_fmus
     from symbolic.pgk6 import Robot
 
     if args.robot is not None and not args.robot.is_file():
         raise FileNotFoundError(f"--robot: no such file {args.robot}")
     robot = Robot.default() if args.robot is None else Robot.from_toml(args.robot)
-    paths = build_pgk6_fmus(robot=robot, fmi_versions=tuple(dict.fromkeys(args.fmi)), out_dir=args.out)
+    with atomic_output_dir(args.out, merge=True) as tmp:  # other FMUs in the folder stay
+        built = build_pgk6_fmus(robot=robot, fmi_versions=tuple(dict.fromkeys(args.fmi)), out_dir=tmp)
+    paths = dict(zip(built, relocate(built.values(), tmp, args.out)))
     problems = {} if args.no_validate else _problems(paths.values())
     if args.json:
         print(json.dumps({"fmus": {k: str(v) for k, v in paths.items()},

@@ -78,14 +78,12 @@ def _info(args) -> int:
 
 
 def _trajectories(args) -> int:
-    from cosim.io.trajectories import plot_trajectories, write_trajectories
+    from cosim.io.trajectories import export_trajectories
     from symbolic.pgk6.trajectories import TRAINING_INDEX, paper_trajectories
 
     robot = _robot(args.robot)
     trajs = paper_trajectories(robot)
-    files = write_trajectories(trajs, args.out)
-    if not args.no_plots:
-        files += plot_trajectories(trajs, args.out, highlight=TRAINING_INDEX)
+    files = export_trajectories(trajs, args.out, plots=not args.no_plots, highlight=TRAINING_INDEX)
     print(f"robot {robot.params.name!r}: {len(trajs)} trajectories x {trajs[0].t.size} samples "
           f"(T = {trajs[0].sampling_time * 1e3:g} ms), training trajectory: {trajs[TRAINING_INDEX].name}")
     for tr in trajs:

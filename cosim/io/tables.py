@@ -4,6 +4,15 @@ CSV layout: one header line of ``name [unit]`` fields (``[-]`` for dimensionless
 sample, comma-separated, full double precision. NPZ layout: one array per signal name, plus a
 ``__units__`` array of ``name=unit`` strings. Both are written to a temporary file first and then
 renamed, so an interrupted write never leaves a partial file.
+
+>>> import tempfile
+>>> path = Path(tempfile.mkdtemp()) / "run.csv"
+>>> _ = write_csv(path, {"t": [0.0, 0.5], "Z": [0.55, 0.56]}, {"t": "s", "Z": "m"})
+>>> path.read_text().splitlines()[0]
+'t [s],Z [m]'
+>>> columns, units = read_table(path)
+>>> columns["Z"].tolist(), units
+([0.55, 0.56], {'t': 's', 'Z': 'm'})
 """
 
 from __future__ import annotations
