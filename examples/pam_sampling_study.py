@@ -1,4 +1,4 @@
-"""Why the PAM experiment samples at 0.1 s: the figures quoted in the docstring of cosim/experiments/pam/pipeline.py.
+"""Why the PAM experiment samples at 0.1 s (cosim/experiments/pam/experiment.py): the figures quoted in the README.
 
 Run: ``python examples/pam_sampling_study.py`` (about 10 s). For each sampling period it prints
 how far joint 1 moves within one sample after a 1.2 V PRBS step, and the validation MSSE of the
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.experiments.pam import pipeline as pam
+from cosim.experiments import pam
 from symbolic.pam2 import PAMArm
 
 

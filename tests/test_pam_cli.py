@@ -48,7 +48,7 @@ def test_experiment_options(tmp_path, capsys):
     out = tmp_path / "aprbs"
     assert _run("pam", "experiment", "--out", str(out), "--signal", "aprbs", "--no-noise", "--duration", "20",
                 "--no-plots") == 0
-    from cosim.experiments.pam.pipeline import load_experiment
+    from cosim.experiments.pam import load_experiment
 
     exp = load_experiment(out)
     assert len(exp.t) == 200 and len(np.unique(exp.u[:, 0])) > 2

@@ -1,4 +1,4 @@
-"""Inverse MIMO NARX11 identification of the simulated PAM arm (cosim/experiments/pam/pipeline.py): bound, files, ONNX, scenario d."""
+"""Inverse MIMO NARX11 identification of the simulated PAM arm (cosim/experiments/pam/): bound, files, ONNX, scenario d."""
 
 from __future__ import annotations
 
@@ -7,11 +7,17 @@ import json
 import numpy as np
 import pytest
 
-from cosim.experiments.pam import pipeline as pam
+from _pam_track import track
+from cosim.experiments import pam
+from cosim.identification import metrics
 from cosim.identification.narx import NARX
 from cosim.identification.onnx import load_onnx
 
-from _pam_track import track
+#: Validation bound of the default pipeline (back-propagation, seed 001 protocol, default noise, PRBS seed 0):
+#: minimum SNR per voltage channel one-step and free-run [dB], maximum scaled one-step MSSE. Over PRBS
+#: seeds 0-4 the pipeline measured one-step SNR 30.0-31.2 dB (u1) and 31.5-37.8 dB (u2), free-run
+#: 25.5-28.0 dB and 28.9-36.4 dB, scaled one-step MSSE 0.032-0.066; the bound leaves a margin below.
+VALIDATION_BOUND = {"snr_one_step_db": 28.0, "snr_free_run_db": 22.0, "msse_scaled_one_step": 0.1}
 
 
 @pytest.fixture(scope="module")
@@ -64,14 +70,14 @@ def test_the_network_has_the_structure_of_fig_8_and_table_2(result):
 
 
 def test_validation_error_is_within_the_documented_bound(result):
-    bound = pam.VALIDATION_BOUND
+    bound = VALIDATION_BOUND
     v = result.scores["validation"]
     assert np.all(v["one_step"].snr_db > bound["snr_one_step_db"])
     assert np.all(v["free_run"].snr_db > bound["snr_free_run_db"])
     assert result.msse_scaled["validation"]["one_step"] < bound["msse_scaled_one_step"]
     # and the model is far better than the trivial inverse "the voltage stays at 5 V"
     target = result.targets["validation"]
-    trivial = pam.metrics.msse(target, np.full_like(target, 5.0))
+    trivial = metrics.msse(target, np.full_like(target, 5.0))
     assert v["one_step"].msse < 0.1 * trivial
 
 

@@ -93,7 +93,7 @@ def test_pam_feedforward_against_pid_alone(tmp_path):
     assert (tmp_path / "pam_feedforward.png").is_file()
     # the co-simulation (FMU + PID block through the master) agrees with a plain Python loop of the arm
     from _pam_track import track
-    from cosim.experiments.pam.pipeline import PID_GAINS, scenario_d
+    from cosim.experiments.pam import PID_GAINS, scenario_d
 
     sc = scenario_d(duration=20.0)
     plain = track(sc.arm, sc.reference, u_ff=None, gains=PID_GAINS).rms

@@ -24,10 +24,10 @@ for 80 s. This module turns those four numbers into a signal:
   *Nonlinear System Identification*, 2001, section 19.7): the same switching instants, but
   each pulse holds a level drawn uniformly in [low, high]. A binary signal excites a
   nonlinear plant at two amplitudes only, so an inverse model trained on it has never seen
-  the voltages in between; :mod:`cosim.experiments.pam.pipeline` measures what that costs a feedforward.
+  the voltages in between; scenario d (:mod:`cosim.experiments.pam.scenario`) trains on the APRBS.
 * **Sampling.** Samples are at ``t_k = t0 + k dt``; ``T_c`` must be a whole number of
   samples so every pulse has its nominal length. The default ``dt = 0.05 s`` (20 Hz) is
-  the sampling period of the experiment in :mod:`cosim.experiments.pam.pipeline`, where it is justified.
+  the sampling period of the experiment in :mod:`cosim.experiments.pam.experiment`, where it is justified.
 
 Examples
 --------
