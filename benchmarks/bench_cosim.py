@@ -32,12 +32,12 @@ import numpy as np
 def _identifier(traj, rate, engine):
     """Scenario c's on-line identifier with the given learning engine (see ``cosim.identification.blocks.ENGINES``)."""
     from cosim.identification.blocks import IdentifierBlock
-    from cosim.experiments.pgk6.scenarios import IdentificationOptions, _make_identifier, _ranges
+    from cosim.experiments.pgk6.online_identification import IdentificationOptions, identifier_block, signal_ranges
 
-    blk = _make_identifier(IdentificationOptions(), traj, rate=rate)
+    blk = identifier_block(IdentificationOptions(), traj, rate=rate)
     if engine == blk.engine:
         return blk
-    urange, yrange = _ranges(traj)
+    urange, yrange = signal_ranges(traj)
     return IdentifierBlock(blk.name, blk.estimator, input_range=urange, output_range=yrange,
                            input_units=blk.inputs[0].unit, output_units=blk.inputs[1].unit, chunk=blk.chunk,
                            rate=blk.rate, engine=engine)
@@ -48,12 +48,12 @@ def _systems(t_end, h, onnx_paths, robot, plant_path, id_path):
     from cosim.control.pd import design_pd
     from cosim.identification.blocks import NarxOnnxBlock
     from cosim.runtime.system import System
-    from cosim.experiments.pgk6.scenarios import _closed_loop, _plant, _reference, pgk6_ports
+    from cosim.experiments.pgk6.wiring import closed_loop, pgk6_ports, plant_block, reference_source
     from symbolic.pgk6.trajectories import paper_trajectories
 
     traj = paper_trajectories(robot)[4]
     gains = design_pd(robot)
-    ref, _ = _reference(traj, t_end)
+    ref, _ = reference_source(traj, t_end)
 
     def fmu_only():
         # the inverse-dynamics FMU cancels gravity and Coriolis forces of the plant (zero acceleration
@@ -65,18 +65,18 @@ def _systems(t_end, h, onnx_paths, robot, plant_path, id_path):
                                      ("invdyn.Qm", "plant.Qm")])
 
     def pd():
-        return _closed_loop(_plant(plant_path, traj, robot.params.payload_mass), gains, ref)
+        return closed_loop(plant_block(plant_path, traj, robot.params.payload_mass), gains, ref)
 
     def ct():
         inv = FMUBlock(id_path, "invdyn", ports=pgk6_ports("inverse_dynamics"))
-        return _closed_loop(_plant(plant_path, traj, robot.params.payload_mass), gains, ref,
+        return closed_loop(plant_block(plant_path, traj, robot.params.payload_mass), gains, ref,
                             ff=(inv, [("ref.pose", "pose"), ("ref.vel", "vel"), ("ref.acc", "acc")], "Qm"))
 
     def narx(rate, engine="compiled"):
         def make():
             blk = NarxOnnxBlock(onnx_paths[rate], "narx", feedback="measured", u0=traj.pose[0], y0=traj.Qm[0], rate=rate)
             ident = _identifier(traj, rate, engine)
-            return _closed_loop(_plant(plant_path, traj, robot.params.payload_mass), gains, ref,
+            return closed_loop(plant_block(plant_path, traj, robot.params.payload_mass), gains, ref,
                                 ff=(blk, [("ref.pose", "u"), ("ctrl.Qm", "y_meas")], "y_hat"), ident=ident)
         return make
 
@@ -96,7 +96,7 @@ TARGET = "c: PD + NARX-ONNX + identifier, both every 1 ms"
 def _raw_fmpy(plant_path, n, h, hold):
     """Lower bound: the plant FMU stepped by a bare loop of fmpy low-level calls (no master), holding still at home."""
     from cosim.runtime.blocks import FMUBlock
-    from cosim.experiments.pgk6.scenarios import pgk6_ports
+    from cosim.experiments.pgk6.wiring import pgk6_ports
 
     blk = FMUBlock(plant_path, "plant", ports=pgk6_ports("plant"))
     blk.setup(0.0, h, n)
@@ -163,21 +163,21 @@ def main(argv=None) -> int:
     n = int(round(args.t_end / h))
 
     from cosim.identification.onnx import export_onnx
-    from cosim.experiments.pgk6.scenarios import _fmus
+    from cosim.experiments.pgk6.wiring import pgk6_fmus
     from symbolic.pgk6 import Robot
 
     robot = Robot.default()
-    plant_path, id_path = _fmus(robot, 2)
+    plant_path, id_path = pgk6_fmus(robot, 2)
     tmp = Path(tempfile.mkdtemp(prefix="bench_cosim_"))
     # a model to evaluate: one short on-line identification pass
     from cosim.control.pd import design_pd
-    from cosim.experiments.pgk6.scenarios import IdentificationOptions, _identify
+    from cosim.experiments.pgk6.online_identification import IdentificationOptions, identify_in_loop
     from symbolic.pgk6.trajectories import paper_trajectories
 
     traj = paper_trajectories(robot)[2]
     onnx_paths = {}
     for rate in (1, 10):  # a NARX model is tied to its sampling period
-        ident, _ = _identify(plant_path, traj, design_pd(robot), IdentificationOptions(passes=1, rate=rate),
+        ident, _ = identify_in_loop(plant_path, traj, design_pd(robot), IdentificationOptions(passes=1, rate=rate),
                              h=h, t_end=args.t_end, payload=robot.params.payload_mass, progress=False)
         onnx_paths[rate] = export_onnx(ident.fitted_model(), tmp / f"model_{rate}.onnx")
 

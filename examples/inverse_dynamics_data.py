@@ -3,7 +3,7 @@
     python examples/inverse_dynamics_data.py            # writes out/inverse-dynamics-data/
 """
 
-from cosim.experiments.pgk6.scenarios import inverse_dynamics_data
+from cosim.experiments.pgk6 import inverse_dynamics_data
 
 summary = inverse_dynamics_data()  # builds (or reuses) the FMUs, runs the six trajectories
 for name, tr in summary["trajectories"].items():

@@ -3,7 +3,7 @@
     python examples/model_based_control.py              # writes out/model-based-control/
 """
 
-from cosim.experiments.pgk6.scenarios import CONTROLLERS, model_based_control
+from cosim.experiments.pgk6 import CONTROLLERS, model_based_control
 
 summary = model_based_control()
 for variant, rms in summary["rms"].items():

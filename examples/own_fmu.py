@@ -11,6 +11,7 @@ import sys
 
 import numpy as np
 
+from cosim.io import atomic_output_dir
 from cosim.runtime.blocks import FMUBlock, Port, PythonBlock
 from cosim.runtime.system import System, WiringError
 
@@ -42,8 +43,9 @@ pi = PythonBlock("pi", updfcn=lambda t, x, u, p: np.array([1.0 - u[0]]),
 system = System([plant, pi], [("plant.y", "pi.y"), ("pi.u", "plant.u")])
 results = system.run(t_end=5.0, h=0.01)
 print(f"y(5 s) = {results['plant.y'][-1]:.4f} m")
-results.to_csv("out/own_fmu/results.csv")
-results.plot("out/own_fmu/results.png", ["plant.y", "pi.u"])
+with atomic_output_dir("out/own_fmu") as out:              # both files, or neither if a write fails
+    results.to_csv(out / "results.csv")
+    results.plot(out / "results.png", ["plant.y", "pi.u"])
 
 try:
     System([plant, pi], [("plant.y", "pi.y"), ("pi.u", "plant.w")]).run(t_end=1.0, h=0.01)

@@ -3,7 +3,7 @@
     python examples/pam_feedforward.py                  # writes out/pam-feedforward/
 """
 
-from cosim.experiments.pam.scenario import pam_feedforward
+from cosim.experiments.pam import pam_feedforward
 
 summary = pam_feedforward()
 print("RMS tracking error:", summary["tracking_rms_rad"])

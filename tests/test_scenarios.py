@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cosim.experiments import run_scenario
-from cosim.experiments.pgk6.scenarios import ControlOptions, IdentificationOptions, model_based_control
+from cosim.experiments.pgk6 import ControlOptions, IdentificationOptions, model_based_control
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +65,22 @@ def test_bad_scenario_arguments_raise(tmp_path):
         run_scenario("inverse-dynamics-data", tmp_path, trajectories=[9], progress=False)
     with pytest.raises(ValueError, match=r"t_end must be in \(0, 20.0\] s"):
         run_scenario("inverse-dynamics-data", tmp_path, trajectories=[0], t_end=30.0, progress=False)
+    with pytest.raises(ValueError, match=r"trajectory must be a trajectory index in 0..5, got 9"):
+        run_scenario("online-identification", tmp_path, trajectory=9, progress=False)
+    with pytest.raises(ValueError, match=r"test must be a trajectory index in 0..5, got -1"):
+        model_based_control(tmp_path, options=replace(ControlOptions(), test=-1), progress=False)
+
+
+def test_a_scenario_writes_all_or_nothing(tmp_path):
+    out = tmp_path / "a"
+    run_scenario("inverse-dynamics-data", out, trajectories=[0, 1], t_end=0.2, progress=False)
+    run_scenario("inverse-dynamics-data", out, trajectories=[1], t_end=0.2, progress=False)
+    assert not (out / "trajectory_1.csv").exists() and (out / "trajectory_2.csv").is_file()  # nothing stale
+    before = (out / "summary.json").read_bytes()
+    with pytest.raises(ValueError, match="t_end must be in"):  # fails inside the run, after the folder was opened
+        run_scenario("inverse-dynamics-data", out, trajectories=[1], t_end=30.0, progress=False)
+    assert (out / "summary.json").read_bytes() == before and (out / "trajectory_2.csv").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a"]                          # no staging folder left
 
 
 def test_run_command_parses_and_runs(tmp_path, capsys):

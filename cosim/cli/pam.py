@@ -23,7 +23,8 @@ def add_parser(subparsers) -> None:
     exp.add_argument("--signal", choices=("prbs", "aprbs"), default="prbs",
                      help="two-level PRBS (the paper) or amplitude-modulated APRBS")
     exp.add_argument("--duration", type=float, default=80.0, help="record length [s]")
-    exp.add_argument("--dt", type=float, default=None, help="sampling period [s] (default 0.1, see cosim/experiments/pam/experiment.py)")
+    exp.add_argument("--dt", type=float, default=None,
+                     help="sampling period [s] (default 0.1, see cosim/experiments/pam/experiment.py)")
     exp.add_argument("--no-noise", action="store_true", help="record noise-free sensors")
     exp.add_argument("--noise-seed", type=int, default=1, help="seed of the sensor noise")
     exp.add_argument("--no-plots", action="store_true", help="skip DIR/pam_experiment.png")

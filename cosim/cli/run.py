@@ -33,7 +33,8 @@ def _run(args) -> int:
     from dataclasses import replace
 
     from cosim.experiments import run_scenario
-    from cosim.experiments.pgk6.scenarios import ControlOptions, IdentificationOptions
+    from cosim.experiments.pgk6 import ControlOptions, IdentificationOptions
+    from cosim.io import output_path
 
     kw = {"progress": not args.no_progress}
     six = args.scenario != "pam-feedforward"
@@ -63,8 +64,8 @@ def _run(args) -> int:
     if args.scenario == "inverse-dynamics-data" and args.passes is not None:
         raise ValueError("--passes does not apply to inverse-dynamics-data")
     summary = run_scenario(args.scenario, args.out, **kw)
-    out = args.out if args.out is not None else Path("out") / args.scenario
-    md = Path(out) / "summary.md"
+    out = output_path(args.out, args.scenario)
+    md = out / "summary.md"
     print(md.read_text() if md.is_file() else json.dumps(summary, indent=2))
     print(f"results written to {out}/")
     return 0

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from cosim.experiments.pam.scenario import pam_feedforward
-from cosim.experiments.pgk6.scenarios import inverse_dynamics_data, model_based_control, online_identification
+from cosim.experiments.pgk6 import inverse_dynamics_data, model_based_control, online_identification
 
 __all__ = ["SCENARIOS", "run_scenario"]
 

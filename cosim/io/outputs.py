@@ -189,15 +189,6 @@ def _merged(out: Path) -> Iterator[Path]:
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def output_dir(out, name: str) -> Path:
-    """The folder ``out`` (default ``out/<name>``), created if needed."""
-    path = output_path(out, name)
-    if path.exists() and not path.is_dir():
-        raise NotADirectoryError(f"output folder {str(path)!r} exists and is not a folder")
-    path.mkdir(parents=True, exist_ok=True)
-    return path
-
-
 def output_path(out, name: str) -> Path:
     """The output folder of command ``name``: ``out``, or ``out/<name>`` by default (nothing is created)."""
     return Path("out") / name if out is None else Path(out)

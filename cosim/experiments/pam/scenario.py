@@ -169,7 +169,8 @@ def pam_feedforward(out=None, *, progress: bool = True, duration: float = 40.0) 
         runs["feedforward+pid"].plot(tmp / "pam_feedforward.png", ["arm.y", "arm.u"], reference=["ff.y_ref", None],
                                      title="PAM arm: inverse NARX11 feedforward + PID (dashed: reference)")
         write_json(tmp / "summary.json", summary)
-        write_markdown(tmp / "summary.md", "Scenario d: PAM arm with inverse NARX11 feedforward", _summary_lines(summary))
+        write_markdown(tmp / "summary.md", "Scenario d: PAM arm with inverse NARX11 feedforward",
+                       _summary_lines(summary))
     return summary
 
 

@@ -1,7 +1,17 @@
-"""Scenarios a-c of the 6-PGK robot: inverse-dynamics data, on-line identification, model-based control."""
+"""Scenarios a-c of the 6-PGK robot, one module each, on the one wiring of the 6-PGK FMUs (:mod:`~cosim.experiments.pgk6.wiring`).
 
-from cosim.experiments.pgk6.scenarios import (ControlOptions, IdentificationOptions, inverse_dynamics_data,
-                                              model_based_control, online_identification, pgk6_ports)
+- :mod:`~cosim.experiments.pgk6.inverse_dynamics_data` (a): the paper's trajectories through the inverse-dynamics FMU;
+- :mod:`~cosim.experiments.pgk6.online_identification` (b): the on-line identifier learning in the PD loop;
+- :mod:`~cosim.experiments.pgk6.model_based_control` (c): PD, computed torque and NARX feedforward compared.
+
+Each writes CSV, PNG plots and ``summary.json`` / ``summary.md`` into ``out/<scenario>/`` by
+default, all or nothing, and shows a tqdm progress bar.
+"""
+
+from cosim.experiments.pgk6.inverse_dynamics_data import inverse_dynamics_data
+from cosim.experiments.pgk6.model_based_control import CONTROLLERS, VARIANTS, ControlOptions, model_based_control
+from cosim.experiments.pgk6.online_identification import IdentificationOptions, online_identification
+from cosim.experiments.pgk6.wiring import pgk6_ports
 
 __all__ = ["inverse_dynamics_data", "online_identification", "model_based_control", "pgk6_ports", "ControlOptions",
-           "IdentificationOptions"]
+           "IdentificationOptions", "CONTROLLERS", "VARIANTS"]
