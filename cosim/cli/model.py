@@ -6,8 +6,6 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
 __all__ = ["add_parser"]
 
 
@@ -38,42 +36,11 @@ def _robot(path):
 
 
 def _info(args) -> int:
+    from cosim.experiments.pgk6.model_info import robot_info, robot_info_lines
+
     robot = _robot(args.robot)
-    p = robot.params
-    home = p.home_pose
-    q = robot.ik(home)
-    T, V = robot.energy(home, np.zeros(6))
-    Q_static = robot.inverse_dynamics(home, np.zeros(6), np.zeros(6))
-    info = {
-        "name": p.name,
-        "source": p.source,
-        "description": p.description,
-        "total_mass_kg": p.total_mass,
-        "slider_masses_kg": p.slider_masses.tolist(),
-        "rod_masses_kg": p.rod_masses.tolist(),
-        "rail_angles_deg": np.degrees(p.rail_angles).round(6).tolist(),
-        "stroke_m": p.stroke.tolist(),
-        "home_pose": home.tolist(),
-        "q_home_m": q.tolist(),
-        "cond_J_home": robot.condition(home),
-        "static_motor_forces_home_N": Q_static.tolist(),
-        "potential_energy_home_J": V,
-        "workspace_violations_home": robot.workspace_violations(home),
-    }
-    if args.json:
-        print(json.dumps(info, indent=2))
-        return 0
-    print(f"robot {p.name!r}  ({p.source})")
-    if p.description:
-        print(f"  {p.description}")
-    print(f"  M = m0 + mp = {p.platform_mass:g} + {p.payload_mass:g} kg;  sliders {p.slider_masses.tolist()} kg")
-    print(f"  rail angles lambda_i = {np.degrees(p.rail_angles).round(3).tolist()} deg")
-    print(f"  stroke = {p.stroke.tolist()} m;  home pose = {home.tolist()}")
-    print(f"  q_home = {np.round(q, 6).tolist()} m")
-    print(f"  cond(J) at home = {info['cond_J_home']:.4g} (bound {p.max_condition:g})")
-    print(f"  static motor forces at home = {np.round(Q_static, 4).tolist()} N")
-    bad = info["workspace_violations_home"]
-    print("  home pose is inside the workspace" if not bad else f"  home pose violates: {bad[0]}")
+    info = robot_info(robot)
+    print(json.dumps(info, indent=2) if args.json else "\n".join(robot_info_lines(robot, info)))
     return 0
 
 

@@ -25,8 +25,8 @@ from symbolic.pam2 import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, 
 __all__ = ["PID_GAINS", "CONTROLLERS", "PAMReference", "pam_reference", "feedforward", "PAMScenario", "scenario_d",
            "pam_feedforward"]
 
-#: The joint PID of scenario d (V/rad, V/(rad s), V s/rad), picked on PAM2-A at h = 0.1 s from
-#: Kp in {2, 5, 10}, Ki in {0, 5, 20}, Kd in {0, 0.2} as the best PID alone.
+#: The joint PID of scenario d (V/rad, V/(rad s), V s/rad), picked on PAM2-A at h = 0.1 s from the grid
+#: Kp in {2, 5, 10}, Ki in {0, 5, 20}, Kd in {0, 0.2} by the tracking error of the PID alone.
 PID_GAINS = PIDGains(kp=(5.0, 5.0), ki=(20.0, 20.0), kd=(0.0, 0.0))
 #: The controllers of scenario d: the feedforward alone, the PID alone (feedforward held at the
 #: neutral 5 V), and both.

@@ -4,6 +4,8 @@
 - :mod:`~cosim.experiments.pgk6.online_identification` (b): the on-line identifier learning in the PD loop;
 - :mod:`~cosim.experiments.pgk6.model_based_control` (c): PD, computed torque and NARX feedforward compared.
 
+:mod:`~cosim.experiments.pgk6.model_info` holds what ``cosim model info`` reports about a parameter set.
+
 Each writes CSV, PNG plots and ``summary.json`` / ``summary.md`` into ``out/<scenario>/`` by
 default, all or nothing, and shows a tqdm progress bar.
 """
