@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cosim.experiments import run_scenario
-from cosim.experiments.pgk6.scenarios import ControlOptions, IdentificationOptions, model_based_control
+from cosim.experiments.pgk6 import ControlOptions, IdentificationOptions, model_based_control
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +65,22 @@ def test_bad_scenario_arguments_raise(tmp_path):
         run_scenario("inverse-dynamics-data", tmp_path, trajectories=[9], progress=False)
     with pytest.raises(ValueError, match=r"t_end must be in \(0, 20.0\] s"):
         run_scenario("inverse-dynamics-data", tmp_path, trajectories=[0], t_end=30.0, progress=False)
+    with pytest.raises(ValueError, match=r"trajectory must be a trajectory index in 0..5, got 9"):
+        run_scenario("online-identification", tmp_path, trajectory=9, progress=False)
+    with pytest.raises(ValueError, match=r"test must be a trajectory index in 0..5, got -1"):
+        model_based_control(tmp_path, options=replace(ControlOptions(), test=-1), progress=False)
+
+
+def test_a_scenario_writes_all_or_nothing(tmp_path):
+    out = tmp_path / "a"
+    run_scenario("inverse-dynamics-data", out, trajectories=[0, 1], t_end=0.2, progress=False)
+    run_scenario("inverse-dynamics-data", out, trajectories=[1], t_end=0.2, progress=False)
+    assert not (out / "trajectory_1.csv").exists() and (out / "trajectory_2.csv").is_file()  # nothing stale
+    before = (out / "summary.json").read_bytes()
+    with pytest.raises(ValueError, match="t_end must be in"):  # fails inside the run, after the folder was opened
+        run_scenario("inverse-dynamics-data", out, trajectories=[1], t_end=30.0, progress=False)
+    assert (out / "summary.json").read_bytes() == before and (out / "trajectory_2.csv").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a"]                          # no staging folder left
 
 
 def test_run_command_parses_and_runs(tmp_path, capsys):
@@ -91,11 +107,12 @@ def test_pam_feedforward_against_pid_alone(tmp_path):
     assert np.all(rms["feedforward+pid"] < rms["pid"]), rms          # the inverse model helps the PID
     assert np.all(rms["feedforward+pid"] < rms["feedforward"]), rms  # and feedback helps the inverse model
     assert (tmp_path / "pam_feedforward.png").is_file()
-    # the co-simulation (FMU + PID block through the master) agrees with the plain Python loop of cosim.experiments.pam.pipeline.track
-    from cosim.experiments.pam.pipeline import PIDGains, scenario_d, track
+    # the co-simulation (FMU + PID block through the master) agrees with a plain Python loop of the arm
+    from _pam_track import track
+    from cosim.experiments.pam import PID_GAINS, scenario_d
 
     sc = scenario_d(duration=20.0)
-    plain = track(sc.arm, sc.reference, u_ff=None, gains=PIDGains()).rms
+    plain = track(sc.arm, sc.reference, u_ff=None, gains=PID_GAINS).rms
     np.testing.assert_allclose(rms["pid"], plain, rtol=0.05)
 
 
