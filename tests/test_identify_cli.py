@@ -41,7 +41,7 @@ def test_identify_writes_validated_model(csv_file, tmp_path):
               "--hidden", "4", "--activation", "tanh", "--method", "lm", "--max-iter", "30",
               "--train-range", "0s:3s", "--validate-range", "3s:", "--out", out])
     assert rc == 0
-    assert sorted(p.name for p in out.iterdir()) == ["model.json", "model.npz", "model.onnx", "model_float64.onnx",
+    assert sorted(p.name for p in out.iterdir() if p.name != ".cosim-output") == ["model.json", "model.npz", "model.onnx", "model_float64.onnx",
                                                      "report.md"]
     model = NARX.load(out / "model.json")
     np.testing.assert_array_equal(NARX.load(out / "model.npz").weights_["W1"], model.weights_["W1"])
@@ -124,7 +124,7 @@ def test_library_function_is_the_command_and_replaces_the_folder_all_or_nothing(
     res = identify_library(path, ["u1", "u2"], ["y1", "y2"], out, estimator=NARX(**kw), train_range="0:300",
                            validate_range=slice(300, 500))
     assert res.last_range == "validation" and res.ranges["training"] == slice(0, 300)
-    assert sorted(p.name for p in res.files) == sorted(p.name for p in out.iterdir())
+    assert sorted(p.name for p in res.files) == sorted(p.name for p in out.iterdir() if p.name != ".cosim-output")
     assert res.parity["model_float64.onnx"] <= 1e-12 and res.parity["model.onnx"] <= 1e-5
     assert run(["identify", path, "--inputs", "u1,u2", "--outputs", "y1,y2", "--input-lags", "2", "--hidden", "3",
                 "--max-iter", "5", "--seed", "1", "--train-range", ":300", "--validate-range", "300:",
