@@ -7,6 +7,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from cosim.runtime.blocks.base import Block, Status, StepDiscarded
+from cosim.runtime.integrators import rk4
 
 __all__ = ["PythonBlock"]
 
@@ -38,6 +39,20 @@ class PythonBlock(Block):
         Declared direct feedthrough (see :class:`Block`); default ``True``.
     rate : int
         Multiple of the base step.
+
+    Examples
+    --------
+    A first-order lag ``x' = (u - x) / tau`` driven by a unit step, integrated by RK4:
+
+    >>> import numpy as np
+    >>> from cosim.runtime.system import System
+    >>> lag = PythonBlock("lag", updfcn=lambda t, x, u, p: (u - x) / p["tau"], outfcn=lambda t, x, u, p: x,
+    ...                   inputs=["u"], outputs=["y"], x0=[0.0], params={"tau": 0.5}, substeps=10,
+    ...                   feedthrough=False)
+    >>> step = PythonBlock("step", outfcn=lambda t, x, u, p: [1.0], outputs=["y"], feedthrough=False)
+    >>> res = System([step, lag], [("step.y", "lag.u")]).run(t_end=1.0, h=0.1)
+    >>> bool(abs(res["lag.y"][-1] - (1.0 - np.exp(-2.0))) < 1e-8)
+    True
     """
 
     can_rollback = True
@@ -87,16 +102,7 @@ class PythonBlock(Block):
                 if self.kind == "discrete":
                     x = np.asarray(f(t, self.x, u, p), dtype=float)
                 else:
-                    x = self.x
-                    n = self.substeps
-                    dt = h / n
-                    for j in range(n):
-                        tj = t + j * dt
-                        k1 = f(tj, x, u, p)
-                        k2 = f(tj + 0.5 * dt, x + 0.5 * dt * k1, u, p)
-                        k3 = f(tj + 0.5 * dt, x + 0.5 * dt * k2, u, p)
-                        k4 = f(tj + dt, x + dt * k3, u, p)
-                        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                    x = rk4(lambda tj, xj: f(tj, xj, u, p), t, self.x, h, self.substeps)
             except StepDiscarded:
                 return Status.DISCARD
             if x.shape != self.x.shape:
