@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.runtime.blocks.base import Block, FMUCallError, Port, Status
+from cosim.runtime.blocks.fmi_calls import FmiCalls, calls_for
 
 __all__ = ["FMUBlock", "fmu_ports"]
 
@@ -100,7 +101,7 @@ def fmu_ports(model_description, groups: Mapping[str, Sequence[str]] | None = No
 
 
 class _FMUBase(Block):
-    """Shared FMU handling: extraction, variables, parameters, freeing."""
+    """Shared FMU handling: extraction, variables, parameters, logging, freeing."""
 
     def __init__(self, path, name, ports, parameters, rate, interface):
         from fmpy import read_model_description
@@ -110,9 +111,11 @@ class _FMUBase(Block):
             raise FileNotFoundError(f"FMU file {str(self.path)!r} does not exist")
         md = read_model_description(str(self.path))
         self.model_description = md
-        self.fmi_version = int(md.fmiVersion.split(".")[0])
-        if self.fmi_version not in (2, 3):
-            raise ValueError(f"FMU {str(self.path)!r}: FMI version must be 2.x or 3.x, got {md.fmiVersion}")
+        try:
+            self.calls: FmiCalls = calls_for(md.fmiVersion)
+        except ValueError:
+            raise ValueError(f"FMU {str(self.path)!r}: FMI version must be 2.x or 3.x, got {md.fmiVersion}") from None
+        self.fmi_version = self.calls.version
         kind = md.coSimulation if interface == "cs" else md.modelExchange
         if kind is None:
             raise ValueError(f"FMU {str(self.path)!r} ({md.modelName}) does not support "
@@ -140,25 +143,24 @@ class _FMUBase(Block):
                                  f"{md.modelName}; parameters are {allowed}")
         # FMI 2 value references are unique per base type only: each parameter goes through the
         # setter of its own type, and types without one here are refused by name
-        setter_type = {"Real": "real", "Float64": "real", "Integer": "int", "Int32": "int", "Boolean": "bool"}
-        if md.fmiVersion.startswith("2"):
-            setter_type["Enumeration"] = "int"
-        by_type: dict[str, list] = {"real": [], "int": [], "bool": []}
+        by_type: dict[str, list] = {}
+        cast = {"float": float, "int": int, "bool": bool}
         for k, v in self.parameters.items():
-            t = setter_type.get(variables[k].type)
-            if t is None:
+            vt = self.calls.types.get(variables[k].type)
+            if vt is None or vt.kind not in cast or vt.name not in ("Real", "Float64", "Integer", "Int32",
+                                                                    "Enumeration", "Boolean"):
                 raise ValueError(f"block {name!r}: parameter {k!r} has type {variables[k].type}, which this block "
                                  "cannot set (Real/Float64, Integer/Int32 and Boolean are supported)")
-            if t == "int" and (isinstance(v, bool) or int(v) != v):
+            if vt.kind == "int" and (isinstance(v, bool) or int(v) != v):
                 raise ValueError(f"block {name!r}: parameter {k!r} is an integer, got {v!r}")
-            if t == "bool" and not isinstance(v, (bool, np.bool_)) and v not in (0, 1):
+            if vt.kind == "bool" and not isinstance(v, (bool, np.bool_)) and v not in (0, 1):
                 raise ValueError(f"block {name!r}: parameter {k!r} is a Boolean, got {v!r}")
-            by_type[t].append((variables[k].valueReference, {"real": float, "int": int, "bool": bool}[t](v)))
-        self._param_vr, self._param_val = [vr for vr, _ in by_type["real"]], [x for _, x in by_type["real"]]
-        self._iparam_vr, self._iparam_val = [vr for vr, _ in by_type["int"]], [x for _, x in by_type["int"]]
-        self._bparam_vr, self._bparam_val = [vr for vr, _ in by_type["bool"]], [x for _, x in by_type["bool"]]
-        self.integer_parameters = frozenset(k for k in self.parameters if setter_type[variables[k].type] == "int")
-        self.boolean_parameters = frozenset(k for k in self.parameters if setter_type[variables[k].type] == "bool")
+            by_type.setdefault(vt.set, (vt, []))[1].append((variables[k].valueReference, cast[vt.kind](v)))
+        self._param_sets = list(by_type.values())
+        self.integer_parameters = frozenset(k for k in self.parameters
+                                            if self.calls.types[variables[k].type].kind == "int")
+        self.boolean_parameters = frozenset(k for k in self.parameters
+                                            if self.calls.types[variables[k].type].kind == "bool")
         self.can_rollback = bool(kind.canGetAndSetFMUstate)
         self._unzip = None
         self._fmu = None
@@ -177,25 +179,36 @@ class _FMUBase(Block):
 
     def _set_parameters(self):
         fn = self._fmu._functions
-        v2 = self.fmi_version == 2
-        for vrs, vals, ctype, call in ((self._param_vr, self._param_val, ctypes.c_double,
-                                        "fmi2SetReal" if v2 else "fmi3SetFloat64"),
-                                       (self._iparam_vr, self._iparam_val, ctypes.c_int,
-                                        "fmi2SetInteger" if v2 else "fmi3SetInt32"),
-                                       (self._bparam_vr, self._bparam_val, ctypes.c_int if v2 else ctypes.c_bool,
-                                        "fmi2SetBoolean" if v2 else "fmi3SetBoolean")):
-            if vrs:
-                n = len(vrs)
-                vr = (ctypes.c_uint * n)(*vrs)
-                val = (ctype * n)(*vals)
-                st = fn[call](self._c, vr, n, val) if v2 else fn[call](self._c, vr, n, val, n)
-                self._check(call, st)
+        for vt, items in self._param_sets:
+            n = len(items)
+            vr = (ctypes.c_uint * n)(*[r for r, _ in items])
+            val = (vt.ctype * n)(*[x for _, x in items])
+            self._check(vt.set, fn[vt.set](*self.calls.values_args(self._c, vr, n, val)))
 
-    def _log_fmi2(self, env, instance, status, category, message):
-        self._record_log(status, category, message)
+    def _bind_io(self):
+        """Pre-build the argument tuples of the per-step input and output calls (no allocation per step)."""
+        fn, calls = self._fmu._functions, self.calls
+        real = calls.types["Real" if calls.version == 2 else "Float64"]
+        self._set, self._get = fn[real.set], fn[real.get]
+        self._set_name, self._get_name = real.set, real.get
+        self._set_args = calls.values_args(self._c, self._in_vr_c, self.n_u, self._u_c)
+        self._get_args = calls.values_args(self._c, self._out_vr_c, self.n_y, self._y_c)
 
-    def _log_fmi3(self, env, status, category, message):
-        self._record_log(status, category, message)
+    def _set_inputs(self):
+        if self.n_u:
+            st = self._set(*self._set_args)
+            if st > 1:
+                self._check(self._set_name, st)
+
+    def _get_outputs(self):
+        if self.n_y:
+            st = self._get(*self._get_args)
+            if st > 1:
+                self._check(self._get_name, st)
+
+    def evaluate(self, t):
+        self._set_inputs()
+        self._get_outputs()
 
     def _record_log(self, status, category, message):
         text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
@@ -209,28 +222,15 @@ class _FMUBase(Block):
                 return text
         return ""
 
-    def _instantiate(self, fmu):
+    def _instantiate(self, fmu, **options):
         """Instantiate with a logger that keeps the FMU's messages in :attr:`log` (quoted in errors).
 
         FMI 2 messages are kept as the FMU passes them: printf-style arguments are not expanded.
         """
         self.log = []
-        if self.fmi_version == 2:
-            from fmpy import calloc, free
-            from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                                   fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-
-            cb = fmi2CallbackFunctions()
-            cb.logger = fmi2CallbackLoggerTYPE(self._log_fmi2)
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            # fmpy.logging.addLoggerProxy is not used on purpose: it stores the callback in one
-            # process-wide C variable, which would outlive this block (and crash later loggers)
-            self._callbacks = cb
-            fmu.instantiate(callbacks=cb)
-        else:
-            fmu.instantiate(logMessage=self._log_fmi3)
+        _INSTANTIATE[self.fmi_version](self, fmu, **options)
         self._instantiated = True
+        self._c = fmu.component
 
     def _check(self, call, status):
         if status > Status.WARNING:
@@ -270,6 +270,31 @@ class _FMUBase(Block):
                 self._unzip = None
 
 
+def _instantiate_fmi2(block, fmu, **options):
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                           fmi2CallbackLoggerTYPE)
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda env, instance, status, category, message:
+                                       block._record_log(status, category, message))
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    # fmpy.logging.addLoggerProxy is not used on purpose: it stores the callback in one
+    # process-wide C variable, which would outlive this block (and crash later loggers)
+    block._callbacks = cb
+    fmu.instantiate(callbacks=cb)
+
+
+def _instantiate_fmi3(block, fmu, **options):
+    fmu.instantiate(logMessage=lambda env, status, category, message: block._record_log(status, category, message),
+                    **options)
+
+
+#: fmpy's instantiate of each version: the FMI 2 logger travels in a callback struct, FMI 3's alone
+_INSTANTIATE = {2: _instantiate_fmi2, 3: _instantiate_fmi3}
+
+
 class FMUBlock(_FMUBase):
     """An FMI 2.0 or 3.0 co-simulation FMU.
 
@@ -306,71 +331,32 @@ class FMUBlock(_FMUBase):
         from fmpy.fmi3 import FMU3Slave
 
         self._reset_inputs()
-        fmu = self._open(FMU2Slave if self.fmi_version == 2 else FMU3Slave)
+        fmu = self._open({2: FMU2Slave, 3: FMU3Slave}[self.fmi_version])
         fn = fmu._functions
         self._instantiate(fmu)
-        self._c = fmu.component
         self._state = ctypes.c_void_p()
-        if self.fmi_version == 2:
-            self._set = fn["fmi2SetReal"]
-            self._get = fn["fmi2GetReal"]
-            self._do = fn["fmi2DoStep"]
-            self._bind_calls()
-            self._check("fmi2SetupExperiment", fn["fmi2SetupExperiment"](self._c, 0, 0.0, t0, 0, 0.0))
-            self._set_parameters()
-            self._check("fmi2EnterInitializationMode", fn["fmi2EnterInitializationMode"](self._c))
-            self._initialized = True
-            self._set_inputs()
-            self._check("fmi2ExitInitializationMode", fn["fmi2ExitInitializationMode"](self._c))
-        else:
-            self._set = fn["fmi3SetFloat64"]
-            self._get = fn["fmi3GetFloat64"]
-            self._do = fn["fmi3DoStep"]
-            self._bind_calls()
-            self._flags = [ctypes.c_bool() for _ in range(3)]
-            self._last = ctypes.c_double()
-            self._flag_refs = [ctypes.byref(f) for f in self._flags] + [ctypes.byref(self._last)]
-            self._set_parameters()
-            self._check("fmi3EnterInitializationMode",
-                        fn["fmi3EnterInitializationMode"](self._c, False, 0.0, t0, False, 0.0))
-            self._initialized = True
-            self._set_inputs()
-            self._check("fmi3ExitInitializationMode", fn["fmi3ExitInitializationMode"](self._c))
-        self._get_outputs()
-
-    def _bind_calls(self):
-        """Pre-build the argument tuples of the per-step calls (no branching, no allocation per step)."""
-        v3 = self.fmi_version == 3  # fmi3Get/SetFloat64 also take the number of values
-        self._set_args = (self._c, self._in_vr_c, self.n_u, self._u_c) + ((self.n_u,) if v3 else ())
-        self._get_args = (self._c, self._out_vr_c, self.n_y, self._y_c) + ((self.n_y,) if v3 else ())
-        self._set_name = "fmi2SetReal" if self.fmi_version == 2 else "fmi3SetFloat64"
-        self._get_name = "fmi2GetReal" if self.fmi_version == 2 else "fmi3GetFloat64"
-
-    def _set_inputs(self):
-        if self.n_u:
-            st = self._set(*self._set_args)
-            if st > 1:
-                self._check(self._set_name, st)
-
-    def _get_outputs(self):
-        if self.n_y:
-            st = self._get(*self._get_args)
-            if st > 1:
-                self._check(self._get_name, st)
-
-    def evaluate(self, t):
+        self._bind_io()
+        self._do = fn[self.calls.name("DoStep")]
+        # FMI 3's doStep also reports eventHandlingNeeded, terminateSimulation, earlyReturn and
+        # lastSuccessfulTime through pointers, bound once here
+        self._flags = [ctypes.c_bool() for _ in range(self.calls.step_flags)]
+        self._last = ctypes.c_double()
+        self._step_out = tuple(ctypes.byref(f) for f in self._flags) + \
+            ((ctypes.byref(self._last),) if self._flags else ())
+        self._terminate_flag = self._flags[1:2]
+        self._set_parameters()
+        self.calls.enter_initialization(fn, self._check, self._c, t0)
+        self._initialized = True
         self._set_inputs()
+        call = self.calls.name("ExitInitializationMode")
+        self._check(call, fn[call](self._c))
         self._get_outputs()
 
     def step(self, t, h):
         self._set_inputs()
-        no_set_prior = not self.may_roll_back
-        if self.fmi_version == 2:
-            st = self._do(self._c, t, h, int(no_set_prior))
-        else:
-            r = self._flag_refs
-            st = self._do(self._c, t, h, no_set_prior, r[0], r[1], r[2], r[3])
-            if st <= 1 and self._flags[1].value:
+        st = self._do(self._c, t, h, not self.may_roll_back, *self._step_out)
+        for flag in self._terminate_flag:
+            if st <= 1 and flag.value:
                 return Status.ERROR  # the FMU asked to terminate the simulation
         if st >= Status.FATAL:
             self._fatal = True
@@ -382,21 +368,20 @@ class FMUBlock(_FMUBase):
     def save(self):
         if not self.can_rollback:
             super().save()
-        call = "fmi2GetFMUstate" if self.fmi_version == 2 else "fmi3GetFMUState"
+        call = self.calls.get_state
         self._check(call, self._fmu._functions[call](self._c, ctypes.byref(self._state)))
 
     def restore(self):
         if not self.can_rollback:
             super().restore()
-        call = "fmi2SetFMUstate" if self.fmi_version == 2 else "fmi3SetFMUState"
+        call = self.calls.set_state
         self._check(call, self._fmu._functions[call](self._c, self._state))
         self._get_outputs()
 
     def close(self):
         if self._fmu is not None and self._state.value and not self._fatal:
-            call = "fmi2FreeFMUstate" if self.fmi_version == 2 else "fmi3FreeFMUState"
             try:
-                self._fmu._functions[call](self._c, ctypes.byref(self._state))
+                self._fmu._functions[self.calls.free_state](self._c, ctypes.byref(self._state))
             except Exception:
                 pass
         self._state = ctypes.c_void_p()

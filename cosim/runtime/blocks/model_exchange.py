@@ -9,6 +9,7 @@ import numpy as np
 
 from cosim.runtime.blocks.base import FMUCallError, Status
 from cosim.runtime.blocks.fmi import _FMUBase
+from cosim.runtime.integrators import rk4
 
 __all__ = ["ModelExchangeBlock"]
 
@@ -53,63 +54,36 @@ class ModelExchangeBlock(_FMUBase):
         self._saved = np.zeros(self.n_x)
 
     def setup(self, t0, h, n_steps):
-        from fmpy.fmi2 import FMU2Model, fmi2EventInfo
+        from fmpy.fmi2 import FMU2Model
         from fmpy.fmi3 import FMU3Model
 
         self._reset_inputs()
-        v2 = self.fmi_version == 2
-        fmu = self._open(FMU2Model if v2 else FMU3Model)
+        calls = self.calls
+        fmu = self._open({2: FMU2Model, 3: FMU3Model}[self.fmi_version])
         fn = fmu._functions
         self._instantiate(fmu)
-        self._c = fmu.component
-        p = "fmi2" if v2 else "fmi3"
-        self._set = fn["fmi2SetReal" if v2 else "fmi3SetFloat64"]
-        self._get = fn["fmi2GetReal" if v2 else "fmi3GetFloat64"]
-        self._set_time = fn[p + "SetTime"]
-        self._set_x = fn[p + "SetContinuousStates"]
-        self._get_dx = fn[p + "GetDerivatives" if v2 else "fmi3GetContinuousStateDerivatives"]
+        self._bind_io()
+        self._set_time = fn[calls.name("SetTime")]
+        self._set_x = fn[calls.name("SetContinuousStates")]
+        self._get_dx = fn[calls.derivatives]
         self._completed = None if self.model_description.modelExchange.completedIntegratorStepNotNeeded \
-            else fn[p + "CompletedIntegratorStep"]
-        self._event_flags = (ctypes.c_int(), ctypes.c_int()) if v2 else (ctypes.c_bool(), ctypes.c_bool())
-        if v2:
-            self._check("fmi2SetupExperiment", fn["fmi2SetupExperiment"](self._c, 0, 0.0, t0, 0, 0.0))
+            else fn[calls.name("CompletedIntegratorStep")]
+        self._event_flags = (calls.boolean(), calls.boolean())
         self._set_parameters()
-        if v2:
-            self._check("fmi2EnterInitializationMode", fn["fmi2EnterInitializationMode"](self._c))
-        else:
-            self._check("fmi3EnterInitializationMode",
-                        fn["fmi3EnterInitializationMode"](self._c, False, 0.0, t0, False, 0.0))
+        calls.enter_initialization(fn, self._check, self._c, t0)
         self._initialized = True
         self._set_inputs()
-        self._check(p + "ExitInitializationMode", fn[p + "ExitInitializationMode"](self._c))
-        if v2:
-            info = fmi2EventInfo()
-            info.newDiscreteStatesNeeded = 1
-            while info.newDiscreteStatesNeeded and not info.terminateSimulation:
-                self._check("fmi2NewDiscreteStates", fn["fmi2NewDiscreteStates"](self._c, ctypes.byref(info)))
-            self._check("fmi2EnterContinuousTimeMode", fn["fmi2EnterContinuousTimeMode"](self._c))
-        else:
-            flags = [ctypes.c_bool() for _ in range(5)]
-            nxt = ctypes.c_double()
-            flags[0].value = True
-            while flags[0].value:
-                self._check("fmi3UpdateDiscreteStates", fn["fmi3UpdateDiscreteStates"](
-                    self._c, *[ctypes.byref(f) for f in flags], ctypes.byref(nxt)))
-            self._check("fmi3EnterContinuousTimeMode", fn["fmi3EnterContinuousTimeMode"](self._c))
+        call = calls.name("ExitInitializationMode")
+        self._check(call, fn[call](self._c))
+        update = calls.update_discrete_states(fn, self._check, self._c)
+        while update.again and not update.terminate:
+            update = calls.update_discrete_states(fn, self._check, self._c)
+        call = calls.name("EnterContinuousTimeMode")
+        self._check(call, fn[call](self._c))
         if self.n_x:
-            call = p + "GetContinuousStates"
+            call = calls.name("GetContinuousStates")
             self._check(call, fn[call](self._c, self._x_c, self.n_x))
         self._get_outputs()
-
-    def _set_inputs(self):
-        if self.n_u:
-            args = (self._c, self._in_vr_c, self.n_u, self._u_c) + (() if self.fmi_version == 2 else (self.n_u,))
-            self._check("SetReal", self._set(*args))
-
-    def _get_outputs(self):
-        if self.n_y:
-            args = (self._c, self._out_vr_c, self.n_y, self._y_c) + (() if self.fmi_version == 2 else (self.n_y,))
-            self._check("GetReal", self._get(*args))
 
     def _deriv(self, t, x):
         self._check("SetTime", self._set_time(self._c, t))
@@ -118,23 +92,14 @@ class ModelExchangeBlock(_FMUBase):
         self._check("GetDerivatives", self._get_dx(self._c, self._dx_c, self.n_x))
         return self._dx.copy()
 
-    def evaluate(self, t):
-        self._set_inputs()
-        self._get_outputs()
-
     def step(self, t, h):
         self._set_inputs()
         if self.n_x:
-            x = self._x.copy()
             n = self.substeps
             dt = h / n
+            x = self._x.copy()
             for j in range(n):
-                tj = t + j * dt
-                k1 = self._deriv(tj, x)
-                k2 = self._deriv(tj + 0.5 * dt, x + 0.5 * dt * k1)
-                k3 = self._deriv(tj + 0.5 * dt, x + 0.5 * dt * k2)
-                k4 = self._deriv(tj + dt, x + dt * k3)
-                x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                x = rk4(self._deriv, t + j * dt, x, dt)
                 self._x[:] = x
                 self._check("SetTime", self._set_time(self._c, t + (j + 1) * dt))
                 self._check("SetContinuousStates", self._set_x(self._c, self._x_c, self.n_x))
@@ -150,10 +115,10 @@ class ModelExchangeBlock(_FMUBase):
         if self._completed is None:
             return
         event, terminate = self._event_flags
-        call = "fmi2CompletedIntegratorStep" if self.fmi_version == 2 else "fmi3CompletedIntegratorStep"
+        call = self.calls.name("CompletedIntegratorStep")
         # the block restores x itself (SetContinuousStates), never an FMU state: no SetFMUstate follows
-        self._check(call, self._completed(self._c, 1 if self.fmi_version == 2 else True,
-                                          ctypes.byref(event), ctypes.byref(terminate)))
+        self._check(call, self._completed(self._c, self.calls.boolean(True), ctypes.byref(event),
+                                          ctypes.byref(terminate)))
         if terminate.value:
             raise FMUCallError(self.name, call, Status.ERROR, f"the FMU asked to terminate the simulation at "
                                                              f"t = {t:.6g} s")
