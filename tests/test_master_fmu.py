@@ -156,3 +156,20 @@ def test_ports_and_parameters_keep_their_fmi_types():
     assert blk.integer_parameters == {"solver"} and blk.boolean_parameters == frozenset()
     with pytest.raises(ValueError, match="parameter 'solver' is an integer, got 1.5"):
         FMUBlock(path, "A", parameters={"solver": 1.5})
+
+
+def test_an_error_inside_an_iterated_loop_names_the_fmu_that_rejected_the_value(fmu_paths):
+    """The block named is the one whose call failed, not the last block resolved before the loop."""
+    ref = PythonBlock("ref", outfcn=lambda t, x, u, p: [2000.0 * t], outputs=[Port("y", 1, "m")],
+                      feedthrough=False)
+    amp = PythonBlock("amp", outfcn=lambda t, x, u, p: [u[0] + 0.1 * u[1]],
+                      inputs=[Port("r", 1, "m"), Port("fb", 1, "m")], outputs=[Port("y", 1, "m")])
+    motor = FMUBlock(fmu_paths[("gain", 2)], "motor", parameters={"k": 0.5, "c": 0.0})  # u in [-1000, 1000]
+    sys_ = System([ref, amp, motor], [("ref.y", "amp.r"), ("amp.y", "motor.u"), ("motor.y", "amp.fb")])
+    with pytest.raises(CosimError) as e:
+        sys_.run(t_end=1.0, h=0.25, loops="iterate")
+    err = e.value
+    assert err.block == "motor" and err.status == "ERROR", str(err)
+    assert "block 'motor'" in str(err) and "fmi2SetReal" in str(err) and "outside its range" in str(err)
+    # the loop's solution u = 2000 t / (1 - 0.1 * 0.5) first leaves [-1000, 1000] at t = 0.5 s (u = 1052.6)
+    assert err.time == pytest.approx(0.5)

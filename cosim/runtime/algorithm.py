@@ -1,0 +1,494 @@
+"""The run loop of a :class:`~cosim.runtime.system.System`: plan once, then resolve and step at every macro step.
+
+Algorithm of one macro step from ``t_k = t0 + k*h`` to ``t_{k+1}`` (each block steps only
+when ``k`` is a multiple of its ``rate``, with step ``rate*h``; its outputs are held otherwise):
+
+1. *Resolve* the communication point ``t_k`` (:func:`resolve`): blocks are visited in the
+   evaluation order of :meth:`System.evaluation_order`. Each block copies its connected inputs
+   and, when it has feedthrough, refreshes its outputs. An algebraic loop is refused
+   (``loops="refuse"``, the error names the loop) or solved by fixed-point iteration
+   (``loops="iterate"``), restoring FMU states before every re-evaluation when they support
+   rollback.
+2. *Record* every output (and selected inputs) at ``t_k``.
+3. *Step* (:func:`step`): ``method="jacobi"`` steps every block with the inputs of ``t_k`` held;
+   ``method="gauss-seidel"`` steps the blocks in the evaluation order and, before a
+   block steps, refreshes the inputs it receives from blocks already stepped whose
+   output has no direct feedthrough (so it sees their value at ``t_{k+1}``), except for
+   sampling blocks (``Block.samples_inputs``, e.g. the on-line identifier), which always
+   use the values of ``t_k``.
+   A block of rate ``r`` publishes the outputs of its step from ``t_k`` to ``t_{k+r}`` at
+   ``t_{k+r}``: in between, the others see the value of ``t_k`` (zero-order hold).
+
+Every copy between blocks is planned once (:func:`plan`): a list of ``(destination buffer,
+slice, source buffer, slice)`` per block and phase, adjacent slices fused, so that a macro
+step is slice copies and block calls only.
+
+Faults: a block that raises, or returns ERROR / FATAL, stops the run with a
+:class:`~cosim.runtime.system.CosimError` naming the block, the time and the status; the rows
+recorded so far are attached to it (and written to ``out`` when given, without ever hiding the
+error that ended the run); every block is closed in all cases. A DISCARD is retried on 2, 4,
+8, ... sub-steps after a rollback when ``discard_retries > 0`` and the block supports rollback.
+
+>>> from cosim.runtime.blocks import PythonBlock
+>>> from cosim.runtime.system import System
+>>> src = PythonBlock("src", outfcn=lambda t, x, u, p: [t], outputs=["y"], feedthrough=False)
+>>> run(System([src]), t_end=0.2, h=0.1)["src.y"].tolist()
+[0.0, 0.1, 0.2]
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cosim.runtime.blocks import Status
+from cosim.runtime.results import Results
+
+__all__ = ["Plan", "plan", "resolve", "step", "run"]
+
+
+@dataclass
+class Plan:
+    """Everything a run needs per macro step, computed once before the first step.
+
+    Attributes
+    ----------
+    resolve : list
+        Per evaluation group, ``(block, copies, has_feedthrough, rate)``; a group that must be
+        iterated (a loop, or a block feeding its own feedthrough input) is
+        ``(blocks, [copies per block], None, 0)``.
+    late : list
+        ``(block, copies, rate)``: inputs copied once every group is resolved.
+    steps : list
+        ``(block, refresh copies, rate, save)`` in stepping order; ``save``: snapshot the block
+        before its step (Discard retry).
+    columns : list of (str, str, int)
+        Recorded signals ``(name, unit, size)``.
+    record : list
+        ``(block, source slice, column slice, is_input)``.
+    """
+
+    resolve: list
+    late: list
+    steps: list
+    columns: list
+    record: list
+
+
+@dataclass
+class _Options:
+    loop_tol: float
+    loop_max_iter: int
+    discard_retries: int
+    timers: dict | None
+
+
+class _BlockStatus(Exception):
+    """A block returned a status that ends the run (translated into a CosimError by :func:`run`)."""
+
+    def __init__(self, block, time, status, why=""):
+        self.block, self.time, self.status, self.why = block, time, status, why
+
+
+class _BlockFailed(Exception):
+    """A block raised; carries the block and the phase (translated into a CosimError by :func:`run`)."""
+
+    def __init__(self, block, phase, exc):
+        self.block, self.phase, self.exc = block, phase, exc
+
+
+# -- planning ------------------------------------------------------------------------------------
+def plan(system, groups, alg_loops, *, method: str, discard_retries: int, record) -> Plan:
+    """The copy plan of ``system`` for its evaluation ``groups`` (from ``System._order``)."""
+    blocks = system.blocks
+    # pulls: copied while resolving (inputs of feedthrough blocks, from earlier groups);
+    # late: copied once every group is resolved (the rest); refresh: Gauss-Seidel updates
+    pulls = {n: [] for n in blocks}
+    late = {n: [] for n in blocks}
+    refresh = {n: [] for n in blocks}
+    order_pos = {b.name: i for i, g in enumerate(groups) for b in g}
+    for src, dst in system.connections:
+        (sb, sp), (db, dp) = src.split("."), dst.split(".")
+        s, d = blocks[sb], blocks[db]
+        item = (d.u, d.in_slices[dp], s.y, s.out_slices[sp])
+        if d.has_feedthrough and order_pos[sb] <= order_pos[db]:
+            pulls[db].append(item)
+        else:
+            late[db].append(item)
+        # only between single-rate blocks: a slow block's new outputs belong to a later time
+        if (not s.feedthrough[sp] and order_pos[sb] < order_pos[db] and s.rate == 1 and d.rate == 1
+                and not d.samples_inputs):
+            refresh[db].append(item)
+    for table in (pulls, late, refresh):
+        for key in table:
+            table[key] = _merge(table[key])
+    in_loops = {n.split(".")[0] for loop in alg_loops for n in loop}
+    # a block feeding one of its own feedthrough inputs (no cycle) needs repeated evaluation too
+    self_fed = {db for src, dst in system.connections
+                for db, dp in [dst.split(".")] if src.split(".")[0] == db
+                and any(dp in deps for deps in blocks[db].feedthrough.values())}
+    resolve_plan = []
+    for g in groups:
+        if len(g) == 1 and g[0].name not in in_loops and g[0].name not in self_fed:
+            b = g[0]
+            resolve_plan.append((b, pulls[b.name], b.has_feedthrough, b.rate))
+        else:
+            resolve_plan.append((tuple(g), [pulls[b.name] for b in g], None, 0))
+    late_plan = [(b, late[b.name], b.rate) for g in groups for b in g if late[b.name]]
+    steps = [(b, refresh[b.name] if method == "gauss-seidel" else (), b.rate, discard_retries > 0 and b.can_rollback)
+             for g in groups for b in g]
+    columns, record_plan = _record_plan(system, record)
+    return Plan(resolve_plan, late_plan, steps, columns, record_plan)
+
+
+def _merge(items):
+    """Fuse copies between the same two buffers whose slices are adjacent (scalar FMU ports) into one."""
+    out = []
+    for d, ds, s, ss in sorted(items, key=lambda it: (id(it[0]), id(it[2]), it[1].start)):
+        if out:
+            pd, pds, ps, pss = out[-1]
+            if pd is d and ps is s and pds.stop == ds.start and pss.stop == ss.start:
+                out[-1] = (d, slice(pds.start, ds.stop), s, slice(pss.start, ss.stop))
+                continue
+        out.append((d, ds, s, ss))
+    return out
+
+
+def _record_plan(system, record):
+    from cosim.runtime.system import WiringError, _parse_signal
+
+    blocks = system.blocks
+    columns, plan_, off = [], [], 0
+    if record is None:
+        sigs = [(b, p.name, False) for b in blocks.values() for p in b.outputs]
+    else:
+        sigs, problems = [], []
+        for sig in record:
+            bn, pn = _parse_signal(sig)
+            b = blocks.get(bn)
+            if b is None:
+                problems.append(f"record {sig!r}: no block named {bn!r}")
+            elif pn in b.out_slices:
+                sigs.append((b, pn, False))
+            elif pn in b.in_slices:
+                sigs.append((b, pn, True))
+            else:
+                problems.append(f"record {sig!r}: block {bn!r} has no port {pn!r}")
+        if problems:
+            raise WiringError(problems)
+    for b, pn, is_in in sigs:
+        port = b.input_port(pn) if is_in else b.output_port(pn)
+        columns.append((f"{b.name}.{pn}", port.unit, port.size))
+        src = (b.in_slices if is_in else b.out_slices)[pn]
+        if plan_ and plan_[-1][0] is b and plan_[-1][3] == is_in and plan_[-1][1].stop == src.start:
+            # adjacent ports of one block: one copy
+            last = plan_[-1]
+            plan_[-1] = (b, slice(last[1].start, src.stop), slice(last[2].start, off + port.size), is_in)
+        else:
+            plan_.append((b, src, slice(off, off + port.size), is_in))
+        off += port.size
+    return columns, plan_
+
+
+# -- one macro step --------------------------------------------------------------------------------
+def resolve(p: Plan, t: float, k: int, opts: _Options, pending: dict) -> None:
+    """Resolve the communication point ``t_k``: copy inputs and refresh feedthrough outputs, group by group."""
+    timers = opts.timers
+    for b, pl, ft, rate in p.resolve:
+        if ft is None:
+            _solve_loop(b, pl, t, k, opts, pending)
+            continue
+        if rate != 1:
+            if k % rate:
+                continue
+            if b.name in pending:
+                b.y[:] = pending.pop(b.name)
+        for d, ds, s, ss in pl:
+            d[ds] = s[ss]
+        if ft:
+            try:
+                if timers is None:
+                    b.evaluate(t)
+                else:
+                    c0 = _time.perf_counter()
+                    b.evaluate(t)
+                    timers[b.name] += _time.perf_counter() - c0
+            except Exception as exc:
+                raise _BlockFailed(b, "resolve", exc) from exc
+    for _, pl, rate in p.late:
+        if rate == 1 or k % rate == 0:
+            for d, ds, s, ss in pl:
+                d[ds] = s[ss]
+
+
+def step(p: Plan, t: float, k: int, h: float, opts: _Options, pending: dict) -> int:
+    """Step every block due at ``t_k`` (in the plan's order); return the number of WARNING statuses."""
+    timers = opts.timers
+    warnings = 0
+    for b, rf, rate, save in p.steps:
+        if rate != 1 and k % rate:
+            continue
+        for d, ds, s, ss in rf:
+            d[ds] = s[ss]
+        hb = rate * h
+        try:
+            if save:
+                b.save()
+            if rate != 1:
+                hold = b.y.copy()
+            if timers is None:
+                st = b.step(t, hb)
+            else:
+                c0 = _time.perf_counter()
+                st = b.step(t, hb)
+                timers[b.name] += _time.perf_counter() - c0
+            if st:
+                if st == Status.WARNING:
+                    warnings += 1
+                elif st == Status.DISCARD and save:
+                    _retry(b, t, hb, opts.discard_retries)
+                else:
+                    why = ("it cannot roll back" if not b.can_rollback else "discard_retries=0") \
+                        if st == Status.DISCARD else ""
+                    raise _BlockStatus(b.name, t, Status(st).name if st in range(5) else str(st), why)
+        except (_BlockStatus, _BlockFailed):
+            raise
+        except Exception as exc:
+            raise _BlockFailed(b, "step", exc) from exc
+        if rate != 1:
+            # a slow block publishes its new outputs at its next communication point
+            pending[b.name] = b.y.copy()
+            b.y[:] = hold
+    return warnings
+
+
+def _solve_loop(group, pulls, t, k, opts: _Options, pending):
+    from cosim.runtime.system import CosimError
+
+    active = [(b, pl) for b, pl in zip(group, pulls) if b.rate == 1 or k % b.rate == 0]
+    if not active:
+        return
+    for b, _ in active:
+        if b.name in pending:
+            b.y[:] = pending.pop(b.name)
+    roll = [b for b, _ in active if b.can_rollback and hasattr(b, "model_description")]
+    for b in roll:
+        try:
+            b.save()
+        except Exception as exc:
+            raise _BlockFailed(b, "resolve", exc) from exc
+    change = np.inf
+    timers = opts.timers
+    for it in range(opts.loop_max_iter):
+        old = np.concatenate([b.y for b, _ in active])
+        for b, pl in active:
+            try:
+                if it and b in roll:
+                    b.restore()
+                for d, ds, s, ss in pl:
+                    d[ds] = s[ss]
+                c0 = _time.perf_counter()
+                b.evaluate(t)
+                if timers is not None:
+                    timers[b.name] += _time.perf_counter() - c0
+            except Exception as exc:
+                raise _BlockFailed(b, "resolve", exc) from exc
+        new = np.concatenate([b.y for b, _ in active])
+        change = float(np.max(np.abs(new - old))) if new.size else 0.0
+        if not np.isfinite(change):
+            break
+        if change <= opts.loop_tol * (1.0 + float(np.max(np.abs(new)))):
+            return
+    names = ", ".join(b.name for b, _ in active)
+    raise CosimError(f"algebraic loop of blocks [{names}] did not converge at t = {t:.6g} s: "
+                     f"output change {change:.3g} after {opts.loop_max_iter} fixed-point iterations "
+                     f"(tolerance {opts.loop_tol:g})", block=names, time=t, status="LOOP_DIVERGED")
+
+
+def _retry(b, t, hb, retries):
+    for level in range(1, retries + 1):
+        b.restore()
+        n = 2 ** level
+        ok = True
+        for j in range(n):
+            st = b.step(t + j * hb / n, hb / n)
+            if st == Status.DISCARD:
+                ok = False
+                break
+            if st > Status.DISCARD:
+                raise _BlockStatus(b.name, t + j * hb / n, Status(st).name, f"during retry with {n} sub-steps")
+        if ok:
+            return
+    raise _BlockStatus(b.name, t, "DISCARD", f"still discarded after {retries} halvings "
+                                             f"(sub-step {hb / 2 ** retries:.3g} s)")
+
+
+# -- the run -----------------------------------------------------------------------------------------
+def run(system, t_end: float, h: float, *, t0: float = 0.0, method: str = "gauss-seidel", loops: str = "refuse",
+        loop_tol: float = 1e-10, loop_max_iter: int = 100, discard_retries: int = 0,
+        record: Sequence[str] | None = None, progress: bool | str = False, profile: bool = False,
+        out: str | Path | None = None) -> Results:
+    """Simulate ``system`` from ``t0`` to ``t_end`` with macro step ``h`` (see :meth:`System.run`)."""
+    from cosim.runtime.system import AlgebraicLoopError, WiringError
+
+    n_steps = _check_arguments(t_end, h, t0, method, loops, discard_retries, loop_max_iter)
+    blocks = list(system.blocks.values())
+    if not blocks:
+        raise WiringError(["the system has no blocks"])
+    system.check()
+    groups, alg_loops = system._order()
+    if alg_loops and loops == "refuse":
+        raise AlgebraicLoopError(alg_loops[0])
+    p = plan(system, groups, alg_loops, method=method, discard_retries=discard_retries, record=record)
+    opts = _Options(loop_tol, loop_max_iter, discard_retries, {b.name: 0.0 for b in blocks} if profile else None)
+    for b, _, _, save in p.steps:
+        # a block that may be restored to the start of its step must not be told otherwise
+        # (FMI's noSetFMUStatePriorToCurrentPoint)
+        b.may_roll_back = save
+    data = np.full((n_steps + 1, sum(n for _, _, n in p.columns)), np.nan)
+    info = dict(t0=t0, h=h, n_steps=n_steps, method=method)
+    k, t, warnings, phase = 0, t0, 0, "setup"
+    bar = None
+    pending: dict[str, np.ndarray] = {}
+    wall0 = _time.perf_counter()
+    try:
+        _setup(blocks, t0, h, n_steps)
+        phase = "resolve"
+        bar = _progress_bar(progress, n_steps)
+        bar_every = max(1, n_steps // 200)
+        for k in range(n_steps + 1):
+            t = t0 + k * h
+            resolve(p, t, k, opts, pending)
+            _record(p, data[k])
+            if k == n_steps:
+                break
+            phase = "step"
+            warnings += step(p, t, k, h, opts, pending)
+            phase = "resolve"
+            if bar is not None and k % bar_every == 0:
+                bar.update(bar_every)
+        return _results(t0, h, n_steps, data, p.columns, info, wall0, warnings, opts.timers, completed=True)
+    except Exception as exc:
+        partial = _results(t0, h, k, data[: k + 1], p.columns, info, wall0, warnings, opts.timers, completed=False)
+        error = _translate(exc, system, t, h, phase, partial)
+        if out is not None:
+            _save_partial(partial, out, error)
+        if error is exc:
+            raise
+        raise error from (None if isinstance(exc, _BlockStatus) else _cause(exc))
+    finally:
+        if bar is not None:
+            bar.close()
+        _close(blocks)
+
+
+def _check_arguments(t_end, h, t0, method, loops, discard_retries, loop_max_iter) -> int:
+    """Validate the run arguments; return the number of macro steps."""
+    for key, val, ok in (("method", method, ("gauss-seidel", "jacobi")), ("loops", loops, ("refuse", "iterate"))):
+        if val not in ok:
+            raise ValueError(f"{key} must be one of {list(ok)}, got {val!r}")
+    if not (np.isfinite(h) and h > 0):
+        raise ValueError(f"macro step h must be a finite number > 0 s, got {h!r}")
+    if not (np.isfinite(t_end) and np.isfinite(t0) and t_end > t0):
+        raise ValueError(f"t_end must be finite and > t0 = {t0!r} s, got {t_end!r}")
+    n_f = (t_end - t0) / h
+    n_steps = int(round(n_f))
+    if abs(n_f - n_steps) > 1e-9 * max(1.0, n_f):
+        raise ValueError(f"(t_end - t0)/h must be an integer, got ({t_end} - {t0})/{h} = {n_f}")
+    if not isinstance(discard_retries, int) or discard_retries < 0:
+        raise ValueError(f"discard_retries must be an integer >= 0, got {discard_retries!r}")
+    if not isinstance(loop_max_iter, int) or loop_max_iter < 1:
+        raise ValueError(f"loop_max_iter must be an integer >= 1, got {loop_max_iter!r}")
+    return n_steps
+
+
+def _setup(blocks, t0, h, n_steps):
+    """Instantiate and initialise every block; afterwards their outputs are valid at ``t0``."""
+    for b in blocks:
+        try:
+            b.setup(t0, h, n_steps)
+        except Exception as exc:
+            raise _BlockFailed(b, "setup", exc) from exc
+
+
+def _record(p: Plan, row) -> None:
+    for owner, sl_src, sl_dst, is_in in p.record:
+        row[sl_dst] = (owner.u if is_in else owner.y)[sl_src]
+
+
+def _progress_bar(progress, n_steps):
+    """A tqdm bar when ``progress`` asks for one (a string is its label), else None."""
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=n_steps, unit="step", desc=progress if isinstance(progress, str) else "co-simulation",
+                mininterval=0.5)
+
+
+def _results(t0, h, k, data, columns, info, wall0, warnings, timers, *, completed) -> Results:
+    """The rows ``0..k`` as :class:`Results`, with the run information."""
+    wall = _time.perf_counter() - wall0
+    return Results(t0 + h * np.arange(k + 1), data, columns,
+                   info=dict(info, wall_time_s=wall, warnings=warnings, block_time_s=timers, completed=completed))
+
+
+def _translate(exc, system, t, h, phase, partial):
+    """The :class:`CosimError` that reports ``exc``, naming the block whose call failed."""
+    from cosim.runtime.system import CosimError
+
+    if isinstance(exc, _BlockStatus):
+        msg = f"block {exc.block!r} returned status {exc.status} at t = {exc.time:.6g} s"
+        if exc.why:
+            msg += f" ({exc.why})"
+        blk = system.blocks.get(exc.block)
+        last = blk.last_message() if hasattr(blk, "last_message") else ""
+        if last:
+            msg += f"; FMU log: {last}"
+        return CosimError(msg, block=exc.block, time=exc.time, status=exc.status, results=partial)
+    if isinstance(exc, CosimError):
+        exc.results = partial
+        return exc
+    if isinstance(exc, _BlockFailed):
+        block, phase, inner = exc.block, exc.phase, exc.exc
+        # an FMU call error names the block that made the call: it is the authority
+        name = getattr(inner, "block", None) if isinstance(getattr(inner, "block", None), str) else block.name
+        rate = block.rate
+    else:
+        name, inner, rate = "<master>", exc, 1
+    status = getattr(inner, "status", None)
+    label = status.name if isinstance(status, Status) else "EXCEPTION"
+    where = {"setup": "during setup", "resolve": "while evaluating outputs",
+             "step": f"in the step from t = {t:.6g} s to {t + rate * h:.6g} s"}[phase]
+    return CosimError(f"block {name!r} failed at t = {t:.6g} s ({where}) with status {label}: "
+                      f"{type(inner).__name__}: {inner}", block=name, time=t, status=label, results=partial)
+
+
+def _cause(exc):
+    return exc.exc if isinstance(exc, _BlockFailed) else exc
+
+
+def _save_partial(partial: Results, out, error: BaseException) -> None:
+    """Write the partial results to ``out``; a failure to write is noted on ``error``, never raised instead of it."""
+    try:
+        partial.to_csv(out)
+    except Exception as exc:  # the run's own error is the one to report
+        error.add_note(f"the partial results could not be written to {str(out)!r}: {type(exc).__name__}: {exc}")
+
+
+def _close(blocks) -> None:
+    """Close every block, even when one fails; a failure to close is raised only when no other error is."""
+    import sys
+
+    errors = []
+    for b in blocks:
+        try:
+            b.close()
+        except Exception as e:  # closing must reach every block
+            errors.append(f"{b.name}: {e}")
+    if errors and sys.exc_info()[0] is None:
+        raise RuntimeError("closing blocks failed: " + "; ".join(errors))
