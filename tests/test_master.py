@@ -192,6 +192,21 @@ def test_block_raising_mid_run_names_block_and_time_saves_partial_results(tmp_pa
     np.testing.assert_allclose(back["boom.y"][:4], np.arange(4) * 0.1)
 
 
+def test_an_unwritable_out_never_replaces_the_error_that_ended_the_run(tmp_path):
+    def bad(t, x, u, p):
+        if t > 0.15:
+            raise FloatingPointError("sensor saturated")
+        return [t]
+
+    (tmp_path / "a_file").write_text("not a folder")
+    out = tmp_path / "a_file" / "partial.csv"  # its parent is a file: the CSV cannot be written
+    with pytest.raises(CosimError) as e:
+        System([PythonBlock("boom", outfcn=bad, outputs=["y"], feedthrough=False)]).run(t_end=1.0, h=0.1, out=out)
+    err = e.value
+    assert err.block == "boom" and "sensor saturated" in str(err) and len(err.results) == 2
+    assert any("partial results could not be written" in n and "partial.csv" in n for n in err.__notes__)
+
+
 class ErrorAt(Block):
     def __init__(self, name, t_err, status):
         super().__init__(name, (), ["y"], feedthrough=False)
@@ -333,17 +348,21 @@ def test_results_table_and_csv_round_trip(tmp_path):
         res.to_csv(tmp_path / "x.csv", every=0)
 
 
-def test_summary_reports_tracking_rms_and_snr_by_their_definitions():
+def test_summary_reports_tracking_rms_and_callers_metrics_by_their_definitions():
+    from cosim.identification.metrics import snr
+
     t = np.linspace(0.0, 1.0, 11)
     ref = np.column_stack([np.sin(t), np.cos(t)])
     meas = ref + np.array([0.1, -0.2])  # constant offsets: RMS = |offset|
     src = TableSource("s", t, {"ref": ref, "meas": meas})
-    s = System([src]).run(t_end=1.0, h=0.1).summary(tracking={"pos": ("s.ref", "s.meas")},
-                                                      snr={"est": ("s.ref", "s.meas")})
+    res = System([src]).run(t_end=1.0, h=0.1)
+    s = res.summary(tracking={"pos": ("s.ref", "s.meas")}, metrics={"snr_db": (snr, "s.ref", "s.meas")})
     np.testing.assert_allclose(s["tracking_rms"]["pos"], [0.1, 0.2], rtol=1e-12)
+    # the SNR of Eq. (6), brought by the caller: the runtime imports no identification code
     expected = 10 * np.log10(np.sum(ref ** 2, axis=0) / (11 * np.array([0.01, 0.04])))
-    np.testing.assert_allclose(s["snr_db"]["est"]["per_channel"], expected, rtol=1e-12)
-    assert s["snr_db"]["est"]["med"] == pytest.approx(expected.mean())
+    np.testing.assert_allclose(s["metrics"]["snr_db"], expected, rtol=1e-12)
+    with pytest.raises(ValueError, match=r"metrics\['bad'\] must be \(function, target signal, estimate signal\)"):
+        res.summary(metrics={"bad": ("s.ref", "s.meas")})
 
 
 def test_a_block_without_rollback_says_so():

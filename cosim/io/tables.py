@@ -1,9 +1,10 @@
 """Tables of named signals, the one data-file dialect: CSV with ``name [unit]`` headers, and NPZ, read and written here.
 
-CSV layout: one header line of ``name [unit]`` fields (``[-]`` for dimensionless), then one row per
-sample, comma-separated, full double precision. NPZ layout: one array per signal name, plus a
-``__units__`` array of ``name=unit`` strings. Both are written to a temporary file first and then
-renamed, so an interrupted write never leaves a partial file.
+CSV layout: one header line of ``name [unit]`` fields (``[-]`` for dimensionless; element ``i`` of a
+vector signal is the column ``name[i] [unit]``), then one row per sample, comma-separated, full
+double precision. NPZ layout: one array per signal name, plus a ``__units__`` array of ``name=unit``
+strings. Both are written to a temporary file first and then renamed, so an interrupted write never
+leaves a partial file.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from cosim.io.outputs import atomic_write_bytes
 
 __all__ = ["write_csv", "read_table", "write_npz"]
 
-_HEADER = re.compile(r"^\s*(?P<name>[^\[\]]+?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
+# a name may end in an element index, ``pose[2]``: one column of a vector signal
+_HEADER = re.compile(r"^\s*(?P<name>[^\[\]]+?(\[\d+\])?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
 
 
 def write_csv(path: str | Path, columns: dict[str, np.ndarray], units: dict[str, str] | None = None) -> Path:

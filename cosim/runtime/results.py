@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-import csv
-from collections.abc import Sequence
+import re
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from cosim.io import save_figure
+from cosim.io import read_table, save_figure, write_csv
 
-__all__ = ["Results", "tracking_rms", "snr_db"]
+__all__ = ["Results", "tracking_rms"]
+
+_ELEMENT = re.compile(r"^(?P<signal>.+)\[(?P<i>\d+)\]$")
 
 
 def tracking_rms(reference, measured, axis: int = 0) -> np.ndarray:
@@ -30,17 +32,6 @@ def tracking_rms(reference, measured, axis: int = 0) -> np.ndarray:
     if r.shape != m.shape or r.size == 0:
         raise ValueError(f"reference and measured must have the same non-empty shape, got {r.shape} and {m.shape}")
     return np.sqrt(np.mean((r - m) ** 2, axis=axis))
-
-
-def snr_db(target, estimate) -> np.ndarray:
-    """Signal-to-noise ratio of an estimate per column, Eq. (6) of the 6-PGK paper, in dB.
-
-    The implementation is :func:`cosim.identification.metrics.snr`; ``target`` and ``estimate`` have shape
-    (N,) or (N, m).
-    """
-    from cosim.identification.metrics import snr
-
-    return snr(target, estimate)
 
 
 class Results:
@@ -119,66 +110,73 @@ class Results:
 
     # -- files ----------------------------------------------------------------------------------
     def to_csv(self, path, *, every: int = 1) -> Path:
-        """Write ``time [s]`` and every column (header ``name [unit]``) to a CSV file.
+        """Write ``time`` and every column to a CSV file of the toolkit's one dialect (:mod:`cosim.io.tables`).
 
-        ``every`` keeps one row in ``every`` (e.g. 10: a 1 kHz run written at 100 Hz), the last
-        row always included.
+        A header is ``name [unit]`` (element ``i`` of a vector signal: ``name[i] [unit]``). ``every``
+        keeps one row in ``every`` (e.g. 10: a 1 kHz run written at 100 Hz), the last row always
+        included. The file is written atomically.
         """
-        if not isinstance(every, int) or every < 1:
+        if not isinstance(every, int) or isinstance(every, bool) or every < 1:
             raise ValueError(f"every must be an integer >= 1, got {every!r}")
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        header = ["time [s]"]
+        rows = list(range(0, len(self.time), every))
+        if rows and rows[-1] != len(self.time) - 1:
+            rows.append(len(self.time) - 1)
+        columns, units = {"time": self.time[rows]}, {"time": "s"}
+        j = 0
         for n, u, s in self.signals:
             for i in range(s):
-                base = n if s == 1 else f"{n}[{i}]"
+                name = n if s == 1 else f"{n}[{i}]"
+                columns[name] = self.data[rows, j]
                 ui = u[i] if isinstance(u, tuple) else u
-                header.append(f"{base} [{ui}]" if ui else base)
-        with open(path, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(header)
-            rows = list(range(0, len(self.time), every))
-            if rows and rows[-1] != len(self.time) - 1:
-                rows.append(len(self.time) - 1)
-            for i in rows:
-                w.writerow([repr(float(self.time[i]))] + [repr(float(v)) for v in self.data[i]])
-        return path
+                if ui:
+                    units[name] = ui
+                j += 1
+        return write_csv(path, columns, units)
 
     @classmethod
     def from_csv(cls, path) -> Results:
-        """Read a file written by :meth:`to_csv`."""
-        with open(path, newline="") as f:
-            rows = list(csv.reader(f))
-        if not rows or not rows[0] or not rows[0][0].startswith("time"):
+        """Read a file written by :meth:`to_csv` (element columns ``name[i]`` become one vector signal)."""
+        columns, units = read_table(path)
+        names = list(columns)
+        if not names or names[0] != "time":
             raise ValueError(f"{str(path)!r} is not a results CSV (first header must be 'time [s]')")
-        header, body = rows[0][1:], np.array(rows[1:], dtype=float).reshape(-1, len(rows[0]))
-        signals = []
-        for h in header:
-            name, unit = (h.rsplit(" [", 1) + [""])[:2]
-            unit = unit[:-1] if unit.endswith("]") else unit
-            base = name.split("[")[0] if name.endswith("]") else name
-            if signals and signals[-1][0] == base and name.endswith("]"):
+        signals, data = [], []
+        for name in names[1:]:
+            unit = "" if units[name] == "-" else units[name]
+            m = _ELEMENT.match(name)
+            base = m.group("signal") if m else name
+            if m and signals and signals[-1][0] == base and int(m.group("i")) == signals[-1][2]:
                 signals[-1][1].append(unit)
                 signals[-1][2] += 1
             else:
                 signals.append([base, [unit], 1])
-        out = []
-        for base, units, size in signals:
-            out.append((base, units[0] if len(set(units)) == 1 else tuple(units), size))
-        return cls(body[:, 0], body[:, 1:], out)
+            data.append(columns[name])
+        out = [(base, units_[0] if len(set(units_)) == 1 else tuple(units_), size) for base, units_, size in signals]
+        body = np.column_stack(data) if data else np.empty((columns["time"].size, 0))
+        return cls(columns["time"], body, out)
 
     # -- summary --------------------------------------------------------------------------------
-    def summary(self, *, tracking: dict | None = None, snr: dict | None = None) -> dict:
+    def summary(self, *, tracking: Mapping[str, tuple[str, str]] | None = None,
+                metrics: Mapping[str, tuple[Callable, str, str]] | None = None) -> dict:
         """Run statistics: steps, simulated and wall time, real-time factor, us per macro step, per block.
 
         Parameters
         ----------
-        tracking : dict, optional
+        tracking : mapping, optional
             ``label -> (reference signal, measured signal)``: adds the tracking RMS error per
             column (unit of the signals) under ``"tracking_rms"``.
-        snr : dict, optional
-            ``label -> (target signal, estimate signal)``: adds the SNR per column, Eq. (6) of
-            the 6-PGK paper (dB), and its mean over the columns (SNR_med) under ``"snr_db"``.
+        metrics : mapping, optional
+            ``label -> (function, target signal, estimate signal)``: adds
+            ``function(target, estimate)`` per column under ``"metrics"``. The caller brings its
+            own measures (e.g. the SNR of Eq. (6) of the 6-PGK paper,
+            :func:`cosim.identification.metrics.snr`), so the runtime depends on none of them.
+
+        Examples
+        --------
+        >>> r = Results(np.array([0.0, 1.0]), np.array([[1.0, 1.5], [2.0, 2.0]]), [("a.y", "", 1), ("b.y", "", 1)])
+        >>> s = r.summary(tracking={"y": ("a.y", "b.y")}, metrics={"max": (lambda a, b: np.max(a - b), "a.y", "b.y")})
+        >>> s["steps"], round(s["tracking_rms"]["y"][0], 4), s["metrics"]["max"]
+        (1, 0.3536, [0.0])
         """
         n = max(len(self) - 1, 0)
         wall = float(self.info.get("wall_time_s", float("nan")))
@@ -200,11 +198,15 @@ class Results:
         if tracking:
             out["tracking_rms"] = {label: np.atleast_1d(tracking_rms(self[r], self[m])).tolist()
                                    for label, (r, m) in tracking.items()}
-        if snr:
-            out["snr_db"] = {}
-            for label, (target, estimate) in snr.items():
-                v = np.atleast_1d(snr_db(self[target], self[estimate]))
-                out["snr_db"][label] = {"per_channel": v.tolist(), "med": float(np.mean(v))}
+        if metrics:
+            out["metrics"] = {}
+            for label, spec in metrics.items():
+                if not (isinstance(spec, tuple) and len(spec) == 3 and callable(spec[0])):
+                    raise ValueError(f"metrics[{label!r}] must be (function, target signal, estimate signal), "
+                                     f"got {spec!r}")
+                fn, target, estimate = spec
+                out["metrics"][label] = np.atleast_1d(np.asarray(fn(self[target], self[estimate]),
+                                                                 dtype=float)).tolist()
         return out
 
     # -- plots ----------------------------------------------------------------------------------
