@@ -28,6 +28,13 @@ class TableSource(Block):
     -----
     Outside ``[t[0], t[-1]]`` the end values are held. The output at base step ``k`` is the
     resampled row ``k``, so the block costs one row copy per step.
+
+    Examples
+    --------
+    >>> from cosim.runtime.system import System
+    >>> src = TableSource("ramp", [0.0, 1.0], {"y": [0.0, 2.0]}, units={"y": "m"})
+    >>> System([src]).run(t_end=1.5, h=0.5)["ramp.y"].tolist()
+    [0.0, 1.0, 2.0, 2.0]
     """
 
     def __init__(self, name: str, t, signals: Mapping[str, object], *, units: Mapping[str, str] | None = None,
