@@ -148,9 +148,10 @@ def test_blocks_and_systems_close_as_context_managers(fmu_paths):
 
 
 def test_ports_and_parameters_keep_their_fmi_types():
-    """FMI 2 value references are unique per type only: a port may not group a non-Real variable."""
+    """FMI 2 value references are unique per type only: each parameter goes through its own type's setter."""
     path = build_fmu(first_order(), 2, golden=False)
-    with pytest.raises(ValueError, match=r"port 'bad' groups non-Real variables \['solver \(Integer\)'\]"):
+    with pytest.raises(ValueError, match=r"port 'bad' groups variables that are not inputs or outputs "
+                                         r"\['solver \(parameter\)'\]"):
         FMUBlock(path, "A", ports={"bad": ["solver"]})
     blk = FMUBlock(path, "A", parameters={"solver": 2, "a": -1.0})
     assert blk.integer_parameters == {"solver"} and blk.boolean_parameters == frozenset()

@@ -66,16 +66,18 @@ class Plan:
     steps : list
         ``(block, refresh copies, rate, save)`` in stepping order; ``save``: snapshot the block
         before its step (Discard retry).
-    columns : list of (str, str, int)
-        Recorded signals ``(name, unit, size)``.
+    columns, object_columns : list of (str, str, int)
+        Recorded signals ``(name, unit, size)``, numeric and object-valued (String, Binary, 64-bit
+        integers).
     record : list
-        ``(block, source slice, column slice, is_input)``.
+        ``(source buffer, source slice, column slice, is_object)``.
     """
 
     resolve: list
     late: list
     steps: list
     columns: list
+    object_columns: list
     record: list
 
 
@@ -85,6 +87,8 @@ class _Options:
     loop_max_iter: int
     discard_retries: int
     timers: dict | None
+    #: blocks that asked to end the run, with the time they reached (None: unknown)
+    terminated: dict | None = None
 
 
 class _BlockStatus(Exception):
@@ -114,7 +118,7 @@ def plan(system, groups, alg_loops, *, method: str, discard_retries: int, record
     for src, dst in system.connections:
         (sb, sp), (db, dp) = src.split("."), dst.split(".")
         s, d = blocks[sb], blocks[db]
-        item = (d.u, d.in_slices[dp], s.y, s.out_slices[sp])
+        item = (d.in_buffer(dp), d.in_slices[dp], s.out_buffer(sp), s.out_slices[sp])
         if d.has_feedthrough and order_pos[sb] <= order_pos[db]:
             pulls[db].append(item)
         else:
@@ -141,8 +145,8 @@ def plan(system, groups, alg_loops, *, method: str, discard_retries: int, record
     late_plan = [(b, late[b.name], b.rate) for g in groups for b in g if late[b.name]]
     steps = [(b, refresh[b.name] if method == "gauss-seidel" else (), b.rate, discard_retries > 0 and b.can_rollback)
              for g in groups for b in g]
-    columns, record_plan = _record_plan(system, record)
-    return Plan(resolve_plan, late_plan, steps, columns, record_plan)
+    columns, object_columns, record_plan = _record_plan(system, record)
+    return Plan(resolve_plan, late_plan, steps, columns, object_columns, record_plan)
 
 
 def _merge(items):
@@ -162,7 +166,6 @@ def _record_plan(system, record):
     from cosim.runtime.system import WiringError, _parse_signal
 
     blocks = system.blocks
-    columns, plan_, off = [], [], 0
     if record is None:
         sigs = [(b, p.name, False) for b in blocks.values() for p in b.outputs]
     else:
@@ -180,25 +183,37 @@ def _record_plan(system, record):
                 problems.append(f"record {sig!r}: block {bn!r} has no port {pn!r}")
         if problems:
             raise WiringError(problems)
+    columns, object_columns, plan_ = [], [], []
+    offset = {False: 0, True: 0}
     for b, pn, is_in in sigs:
         port = b.input_port(pn) if is_in else b.output_port(pn)
-        columns.append((f"{b.name}.{pn}", port.unit, port.size))
+        obj = port.is_object
+        (object_columns if obj else columns).append((f"{b.name}.{pn}", port.unit, port.size))
+        buf = (b.in_buffer if is_in else b.out_buffer)(pn)
         src = (b.in_slices if is_in else b.out_slices)[pn]
-        if plan_ and plan_[-1][0] is b and plan_[-1][3] == is_in and plan_[-1][1].stop == src.start:
-            # adjacent ports of one block: one copy
-            last = plan_[-1]
-            plan_[-1] = (b, slice(last[1].start, src.stop), slice(last[2].start, off + port.size), is_in)
+        off = offset[obj]
+        last = next((i for i in range(len(plan_) - 1, -1, -1) if plan_[i][3] == obj), None)
+        if last is not None and plan_[last][0] is buf and plan_[last][1].stop == src.start \
+                and plan_[last][2].stop == off:
+            # adjacent ports of one buffer: one copy
+            pb, ps, pc, _ = plan_[last]
+            plan_[last] = (buf, slice(ps.start, src.stop), slice(pc.start, off + port.size), obj)
         else:
-            plan_.append((b, src, slice(off, off + port.size), is_in))
-        off += port.size
-    return columns, plan_
+            plan_.append((buf, src, slice(off, off + port.size), obj))
+        offset[obj] = off + port.size
+    return columns, object_columns, plan_
 
 
 # -- one macro step --------------------------------------------------------------------------------
-def resolve(p: Plan, t: float, k: int, opts: _Options, pending: dict) -> None:
-    """Resolve the communication point ``t_k``: copy inputs and refresh feedthrough outputs, group by group."""
+def resolve(p: Plan, t: float, k: int, opts: _Options, pending: dict, skip=()) -> None:
+    """Resolve the communication point ``t_k``: copy inputs and refresh feedthrough outputs, group by group.
+
+    Blocks in ``skip`` (those that ended the run) keep the outputs they have.
+    """
     timers = opts.timers
     for b, pl, ft, rate in p.resolve:
+        if skip and (b in skip if ft is not None else any(x in skip for x in b)):
+            continue
         if ft is None:
             _solve_loop(b, pl, t, k, opts, pending)
             continue
@@ -225,16 +240,21 @@ def resolve(p: Plan, t: float, k: int, opts: _Options, pending: dict) -> None:
                 d[ds] = s[ss]
 
 
-def step(p: Plan, t: float, k: int, h: float, opts: _Options, pending: dict) -> int:
-    """Step every block due at ``t_k`` (in the plan's order); return the number of WARNING statuses."""
+def step(p: Plan, t0: float, k: int, h: float, opts: _Options, pending: dict) -> int:
+    """Step every block due at ``t_k = t0 + k*h`` (in the plan's order); return the number of WARNING statuses.
+
+    A block of rate ``r`` steps from ``t_k`` by ``t_{k+r} - t_k``, both computed from ``k``, so that
+    it lands on the grid exactly (an FMU compares its communication points with ours).
+    """
     timers = opts.timers
+    t = t0 + k * h
     warnings = 0
     for b, rf, rate, save in p.steps:
         if rate != 1 and k % rate:
             continue
         for d, ds, s, ss in rf:
             d[ds] = s[ss]
-        hb = rate * h
+        hb = (t0 + (k + rate) * h) - t
         try:
             if save:
                 b.save()
@@ -250,7 +270,10 @@ def step(p: Plan, t: float, k: int, h: float, opts: _Options, pending: dict) -> 
                 if st == Status.WARNING:
                     warnings += 1
                 elif st == Status.DISCARD and save:
-                    _retry(b, t, hb, opts.discard_retries)
+                    if _retry(b, t, hb, opts.discard_retries) == Status.TERMINATED:
+                        _note_termination(b, opts)
+                elif st == Status.TERMINATED:
+                    _note_termination(b, opts)
                 else:
                     why = ("it cannot roll back" if not b.can_rollback else "discard_retries=0") \
                         if st == Status.DISCARD else ""
@@ -264,6 +287,13 @@ def step(p: Plan, t: float, k: int, h: float, opts: _Options, pending: dict) -> 
             pending[b.name] = b.y.copy()
             b.y[:] = hold
     return warnings
+
+
+def _note_termination(b, opts: _Options) -> None:
+    """Block ``b`` asked to end the run (an FMU's terminate request): the run stops after this step."""
+    if opts.terminated is None:
+        opts.terminated = {}
+    opts.terminated[b] = (getattr(b, "terminated_at", None), getattr(b, "terminate_reason", "") or "terminate request")
 
 
 def _solve_loop(group, pulls, t, k, opts: _Options, pending):
@@ -319,10 +349,12 @@ def _retry(b, t, hb, retries):
             if st == Status.DISCARD:
                 ok = False
                 break
+            if st == Status.TERMINATED:
+                return st
             if st > Status.DISCARD:
                 raise _BlockStatus(b.name, t + j * hb / n, Status(st).name, f"during retry with {n} sub-steps")
         if ok:
-            return
+            return Status.OK
     raise _BlockStatus(b.name, t, "DISCARD", f"still discarded after {retries} halvings "
                                              f"(sub-step {hb / 2 ** retries:.3g} s)")
 
@@ -350,6 +382,7 @@ def run(system, t_end: float, h: float, *, t0: float = 0.0, method: str = "gauss
         # (FMI's noSetFMUStatePriorToCurrentPoint)
         b.may_roll_back = save
     data = np.full((n_steps + 1, sum(n for _, _, n in p.columns)), np.nan)
+    objects = np.full((n_steps + 1, sum(n for _, _, n in p.object_columns)), None, dtype=object)
     info = dict(t0=t0, h=h, n_steps=n_steps, method=method)
     k, t, warnings, phase = 0, t0, 0, "setup"
     bar = None
@@ -363,17 +396,22 @@ def run(system, t_end: float, h: float, *, t0: float = 0.0, method: str = "gauss
         for k in range(n_steps + 1):
             t = t0 + k * h
             resolve(p, t, k, opts, pending)
-            _record(p, data[k])
+            _record(p, data[k], objects[k])
             if k == n_steps:
                 break
             phase = "step"
-            warnings += step(p, t, k, h, opts, pending)
+            warnings += step(p, t0, k, h, opts, pending)
             phase = "resolve"
+            if opts.terminated:
+                k = _terminate(p, t0, h, k, opts, pending, data, objects, info)
+                return _results(t0, h, k, data[: k + 1], objects[: k + 1], p, info, wall0, warnings, opts.timers,
+                                completed=False)
             if bar is not None and k % bar_every == 0:
                 bar.update(bar_every)
-        return _results(t0, h, n_steps, data, p.columns, info, wall0, warnings, opts.timers, completed=True)
+        return _results(t0, h, n_steps, data, objects, p, info, wall0, warnings, opts.timers, completed=True)
     except Exception as exc:
-        partial = _results(t0, h, k, data[: k + 1], p.columns, info, wall0, warnings, opts.timers, completed=False)
+        partial = _results(t0, h, k, data[: k + 1], objects[: k + 1], p, info, wall0, warnings, opts.timers,
+                           completed=False)
         error = _translate(exc, system, t, h, phase, partial)
         if out is not None:
             _save_partial(partial, out, error)
@@ -384,6 +422,27 @@ def run(system, t_end: float, h: float, *, t0: float = 0.0, method: str = "gauss
         if bar is not None:
             bar.close()
         _close(blocks)
+
+
+def _terminate(p: Plan, t0, h, k, opts: _Options, pending, data, objects, info) -> int:
+    """End a run that a block asked to end during the step from ``t_k``; return the index of the last row.
+
+    When every block that asked reached ``t_{k+1}``, the communication point ``t_{k+1}`` is
+    resolved (those blocks keep their last outputs) and recorded; otherwise the run ends at ``t_k``.
+    The block, the time it reached and its reason go to ``info["terminated"]``.
+    """
+    t_next = t0 + (k + 1) * h
+    tol = 1e-9 * max(1.0, abs(t_next), h)
+    first = min(opts.terminated.items(), key=lambda kv: kv[1][0] if kv[1][0] is not None else t_next)
+    b, (t_reached, reason) = first
+    complete = all(tr is None or tr >= t_next - tol for tr, _ in opts.terminated.values())
+    info["terminated"] = {"block": b.name, "time": float(t_reached if t_reached is not None else t_next),
+                          "reason": reason, "blocks": sorted(x.name for x in opts.terminated)}
+    if not complete:
+        return k
+    resolve(p, t_next, k + 1, opts, pending, skip=set(opts.terminated))
+    _record(p, data[k + 1], objects[k + 1])
+    return k + 1
 
 
 def _check_arguments(t_end, h, t0, method, loops, discard_retries, loop_max_iter) -> int:
@@ -415,9 +474,9 @@ def _setup(blocks, t0, h, n_steps):
             raise _BlockFailed(b, "setup", exc) from exc
 
 
-def _record(p: Plan, row) -> None:
-    for owner, sl_src, sl_dst, is_in in p.record:
-        row[sl_dst] = (owner.u if is_in else owner.y)[sl_src]
+def _record(p: Plan, row, object_row) -> None:
+    for buf, sl_src, sl_dst, obj in p.record:
+        (object_row if obj else row)[sl_dst] = buf[sl_src]
 
 
 def _progress_bar(progress, n_steps):
@@ -430,11 +489,12 @@ def _progress_bar(progress, n_steps):
                 mininterval=0.5)
 
 
-def _results(t0, h, k, data, columns, info, wall0, warnings, timers, *, completed) -> Results:
+def _results(t0, h, k, data, objects, p: Plan, info, wall0, warnings, timers, *, completed) -> Results:
     """The rows ``0..k`` as :class:`Results`, with the run information."""
     wall = _time.perf_counter() - wall0
-    return Results(t0 + h * np.arange(k + 1), data, columns,
-                   info=dict(info, wall_time_s=wall, warnings=warnings, block_time_s=timers, completed=completed))
+    return Results(t0 + h * np.arange(k + 1), data, p.columns,
+                   info=dict(info, wall_time_s=wall, warnings=warnings, block_time_s=timers, completed=completed),
+                   objects=(objects, p.object_columns))
 
 
 def _translate(exc, system, t, h, phase, partial):

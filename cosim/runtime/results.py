@@ -47,7 +47,11 @@ class Results:
         ``(signal name, unit, size)``; a signal of size ``n > 1`` spans ``n`` columns named
         ``"<signal>[i]"``, ``i = 0..n-1``.
     info : dict, optional
-        Run information (``t0``, ``h``, ``n_steps``, ``wall_time_s``, ``block_time_s``, ...).
+        Run information (``t0``, ``h``, ``n_steps``, ``wall_time_s``, ``block_time_s``,
+        ``completed``, and ``terminated`` when a block ended the run: its name, time and reason).
+    objects : (numpy.ndarray, sequence of (str, str, int)), optional
+        Signals whose values a double cannot hold exactly (String, Binary, 64-bit integers): an
+        object array of shape (N, n_object_columns) and its columns, as ``data`` and ``columns``.
 
     Examples
     --------
@@ -59,7 +63,8 @@ class Results:
     ('time', 'a.y', 'b.v[0]', 'b.v[1]')
     """
 
-    def __init__(self, time, data, columns: Sequence[tuple[str, str, int]], info: dict | None = None):
+    def __init__(self, time, data, columns: Sequence[tuple[str, str, int]], info: dict | None = None, *,
+                 objects: tuple | None = None):
         self.time = np.asarray(time, dtype=float)
         self.data = np.asarray(data, dtype=float)
         self.signals = [(str(n), u if isinstance(u, tuple) else str(u), int(s)) for n, u, s in columns]
@@ -70,6 +75,13 @@ class Results:
         self._slices, off = {}, 0
         for n, _, s in self.signals:
             self._slices[n] = (slice(off, off + s), s)
+            off += s
+        obj_data, obj_columns = objects if objects is not None else (np.empty((self.time.size, 0), object), [])
+        self.object_signals = [(str(n), u, int(s)) for n, u, s in obj_columns]
+        self.object_data = np.asarray(obj_data, dtype=object).reshape(self.time.size, -1)
+        self._object_slices, off = {}, 0
+        for n, _, s in self.object_signals:
+            self._object_slices[n] = (slice(off, off + s), s)
             off += s
 
     @property
@@ -85,15 +97,20 @@ class Results:
     def __getitem__(self, name: str) -> np.ndarray:
         if name == "time":
             return self.time
-        try:
-            sl, s = self._slices[name]
-        except KeyError:
-            raise KeyError(f"no recorded signal {name!r}; recorded are {list(self._slices)}") from None
-        col = self.data[:, sl]
+        if name in self._object_slices:
+            sl, s = self._object_slices[name]
+            col = self.object_data[:, sl]
+        else:
+            try:
+                sl, s = self._slices[name]
+            except KeyError:
+                raise KeyError(f"no recorded signal {name!r}; recorded are "
+                               f"{list(self._slices) + list(self._object_slices)}") from None
+            col = self.data[:, sl]
         return col[:, 0] if s == 1 else col
 
     def __contains__(self, name) -> bool:
-        return name == "time" or name in self._slices
+        return name == "time" or name in self._slices or name in self._object_slices
 
     def __len__(self) -> int:
         return self.time.size
@@ -114,7 +131,9 @@ class Results:
 
         A header is ``name [unit]`` (element ``i`` of a vector signal: ``name[i] [unit]``). ``every``
         keeps one row in ``every`` (e.g. 10: a 1 kHz run written at 100 Hz), the last row always
-        included. The file is written atomically.
+        included. The file is written atomically. Object-valued signals (String, Binary, 64-bit
+        integers) have no column in this numeric dialect: they are left out with a warning that
+        names them.
         """
         if not isinstance(every, int) or isinstance(every, bool) or every < 1:
             raise ValueError(f"every must be an integer >= 1, got {every!r}")
@@ -131,6 +150,11 @@ class Results:
                 if ui:
                     units[name] = ui
                 j += 1
+        if self.object_signals:
+            import warnings
+
+            warnings.warn(f"{str(path)!r}: the CSV dialect is numeric; left out the object-valued signals "
+                          f"{[n for n, _, _ in self.object_signals]}", stacklevel=2)
         return write_csv(path, columns, units)
 
     @classmethod
@@ -192,6 +216,8 @@ class Results:
             "us_per_step": 1e6 * wall / n if n else float("nan"),
             "warnings": self.info.get("warnings", 0),
         }
+        if self.info.get("terminated"):
+            out["terminated"] = dict(self.info["terminated"])
         bt = self.info.get("block_time_s")
         if bt:
             out["us_per_step_by_block"] = {k: 1e6 * v / n if n else float("nan") for k, v in bt.items()}
@@ -253,6 +279,12 @@ class Results:
         save_figure(fig, path, dpi=110)
         return path
 
+    @property
+    def terminated(self) -> dict | None:
+        """``{"block", "time", "reason"}`` when a block ended the run before ``t_end`` (a terminate request), else None."""
+        return self.info.get("terminated")
+
     def __repr__(self):
-        return f"Results({len(self)} rows, signals={[n for n, _, _ in self.signals]})"
+        names = [n for n, _, _ in self.signals] + [n for n, _, _ in self.object_signals]
+        return f"Results({len(self)} rows, signals={names})"
 

@@ -125,7 +125,12 @@ class System:
         return self
 
     def check(self) -> None:
-        """Validate the wiring; raise :class:`WiringError` listing every problem."""
+        """Validate the wiring; raise :class:`WiringError` listing every problem.
+
+        Checked: unknown blocks and ports, an input connected twice, sizes, units, and types (a
+        port connects to a port of the same family: any floating-point type to any other, an
+        integer type, Boolean, Enumeration, String or Binary only to the same type).
+        """
         problems = []
         seen_dst = {}
         for src, dst in self._connections:
@@ -136,6 +141,9 @@ class System:
                 problems.append(f"input {dst!r} is connected twice (from {seen_dst[dst]!r} and {src!r})")
             seen_dst[dst] = src
             if ps is None or pd is None:
+                continue
+            if ps.family != pd.family:
+                problems.append(f"type mismatch: {src!r} is {ps.type}, {dst!r} expects {pd.type}")
                 continue
             if ps.size != pd.size:
                 problems.append(f"size mismatch: {src!r} has size {ps.size}, {dst!r} has size {pd.size}")

@@ -1,8 +1,11 @@
 """The block interface of a co-simulation: ports, statuses, errors and the :class:`Block` base class.
 
-Every block has named input and output *ports* (name, size, unit), declares which outputs
-depend directly on which inputs (direct feedthrough), and exposes its values as two flat
-``float64`` arrays, ``u`` (inputs, in port order) and ``y`` (outputs, in port order). The
+Every block has named input and output *ports* (name, size, unit, FMI type), declares which
+outputs depend directly on which inputs (direct feedthrough), and exposes its values as two flat
+``float64`` arrays, ``u`` (inputs, in port order) and ``y`` (outputs, in port order), which hold
+every numeric port (Real, Float32, Integer, Int8..UInt32, Boolean as 0 / 1, Enumeration), and two
+object arrays ``u_obj`` and ``y_obj`` for the ports whose values a double cannot hold exactly
+(String, Binary, Int64, UInt64). The
 master (:mod:`cosim.runtime.algorithm`) writes ``u``, calls :meth:`Block.evaluate` to refresh
 feedthrough outputs at a communication point and :meth:`Block.step` to advance from ``t``
 to ``t + h``, and reads ``y``. Blocks that can roll back implement :meth:`Block.save` /
@@ -23,17 +26,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Status", "Port", "StepDiscarded", "RollbackError", "FMUCallError", "Block"]
+__all__ = ["Status", "Port", "PORT_TYPES", "StepDiscarded", "RollbackError", "FMUCallError", "Block"]
+
+#: Port types (the FMI 2 and FMI 3 names) -> their family; ports connect within a family only,
+#: and integer ports of the same integer type only ("Integer" is FMI 2's Int32, "Real" its Float64).
+PORT_TYPES = {"Real": "float", "Float64": "float", "Float32": "float",
+              "Integer": "Int32", "Int8": "Int8", "UInt8": "UInt8", "Int16": "Int16", "UInt16": "UInt16",
+              "Int32": "Int32", "UInt32": "UInt32", "Int64": "Int64", "UInt64": "UInt64",
+              "Boolean": "Boolean", "Enumeration": "Enumeration", "String": "String", "Binary": "Binary"}
+#: Types carried in the object buffers ``u_obj`` / ``y_obj`` (a double holds them inexactly or not at all)
+OBJECT_TYPES = frozenset({"Int64", "UInt64", "String", "Binary"})
+_INT_RANGE = {"Int8": (-2 ** 7, 2 ** 7 - 1), "UInt8": (0, 2 ** 8 - 1), "Int16": (-2 ** 15, 2 ** 15 - 1),
+              "UInt16": (0, 2 ** 16 - 1), "Int32": (-2 ** 31, 2 ** 31 - 1), "Integer": (-2 ** 31, 2 ** 31 - 1),
+              "UInt32": (0, 2 ** 32 - 1), "Int64": (-2 ** 63, 2 ** 63 - 1), "UInt64": (0, 2 ** 64 - 1)}
 
 
 class Status(enum.IntEnum):
-    """Result of a block step, numbered as FMI's ``fmi2Status``."""
+    """Result of a block step, numbered as FMI's ``fmi2Status``; TERMINATED is the block's request to end the run."""
 
     OK = 0
     WARNING = 1
     DISCARD = 2
     ERROR = 3
     FATAL = 4
+    #: not an FMI status: the block (an FMU's terminate request) ends the run cleanly at its time
+    TERMINATED = 5
 
 
 class RollbackError(RuntimeError):
@@ -83,13 +100,22 @@ class Port:
         SI unit symbol (``"m"``, ``"N"``, ``"rad/s"``, ...); ``""`` for dimensionless /
         unspecified; a tuple gives one unit per element (e.g. a pose in m and rad).
     start : float or tuple of float
-        Initial value(s) of an input before anything is connected to it.
+        Initial value(s) of an input before anything is connected to it (str for String ports,
+        bytes for Binary ports, int for integer ports).
+    type : str
+        The FMI type of the values (a key of :data:`PORT_TYPES`); ``"Real"`` by default.
+
+    Examples
+    --------
+    >>> Port("counter", type="Int32").family, Port("flag", type="Boolean").start
+    ('Int32', (False,))
     """
 
     name: str
     size: int = 1
     unit: str | tuple[str, ...] = ""
     start: float | tuple[float, ...] = 0.0
+    type: str = "Real"
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name or "." in self.name:
@@ -104,8 +130,59 @@ class Port:
         elif not isinstance(unit, str):
             raise ValueError(f"port {self.name!r}: unit must be a string or a tuple of strings, got {unit!r}")
         object.__setattr__(self, "unit", unit)
-        start = np.broadcast_to(np.asarray(self.start, dtype=float), (self.size,))
-        object.__setattr__(self, "start", tuple(float(v) for v in start))
+        if self.type not in PORT_TYPES:
+            raise ValueError(f"port {self.name!r}: type must be one of {sorted(PORT_TYPES)}, got {self.type!r}")
+        start = self.start
+        if isinstance(start, (str, bytes)) or np.ndim(start) == 0:
+            start = [start] * self.size
+        start = list(start)
+        if len(start) != self.size:
+            raise ValueError(f"port {self.name!r}: {len(start)} start values for a port of size {self.size}")
+        object.__setattr__(self, "start", tuple(_coerce(self.name, self.type, v) for v in start))
+
+    @property
+    def family(self) -> str:
+        """What the port may connect to: ``"float"`` for every floating-point type, else its own type."""
+        return PORT_TYPES[self.type]
+
+    @property
+    def is_object(self) -> bool:
+        """Its values live in ``u_obj`` / ``y_obj`` (String, Binary, Int64, UInt64)."""
+        return PORT_TYPES[self.type] in OBJECT_TYPES
+
+
+def _coerce(name: str, type_: str, v):
+    """One start value of a port of type ``type_`` as the Python value the buffers hold."""
+    family = PORT_TYPES[type_]
+    if family == "String":
+        if not isinstance(v, str):
+            v = "" if v is None or (isinstance(v, float) and v == 0.0) else v
+        if not isinstance(v, str):
+            raise ValueError(f"port {name!r}: a String start value must be a str, got {v!r}")
+        return v
+    if family == "Binary":
+        if isinstance(v, str):
+            v = bytes.fromhex(v)
+        if not isinstance(v, (bytes, bytearray)):
+            v = b"" if isinstance(v, float) and v == 0.0 else v
+        if not isinstance(v, (bytes, bytearray)):
+            raise ValueError(f"port {name!r}: a Binary start value must be bytes, got {v!r}")
+        return bytes(v)
+    if family == "Boolean":
+        if isinstance(v, str):
+            v = {"true": True, "false": False}.get(v.strip().lower(), v)
+        if v not in (0, 1, True, False):
+            raise ValueError(f"port {name!r}: a Boolean start value must be true or false, got {v!r}")
+        return bool(v)
+    if family == "float":
+        return float(v)
+    iv = int(v) if not isinstance(v, str) else int(v.strip())
+    if iv != v if not isinstance(v, str) else False:
+        raise ValueError(f"port {name!r}: an integer port needs integer start values, got {v!r}")
+    lo, hi = _INT_RANGE.get(type_, (-2 ** 63, 2 ** 63 - 1))
+    if not lo <= iv <= hi:
+        raise ValueError(f"port {name!r}: start value {iv} is outside the range [{lo}, {hi}] of {type_}")
+    return iv if family in OBJECT_TYPES else float(iv)
 
 
 def _as_ports(ports, what: str, block: str) -> tuple[Port, ...]:
@@ -188,10 +265,13 @@ class Block:
         self.feedthrough: dict[str, frozenset[str]] = ft
         self.in_slices = _slices(self.inputs)
         self.out_slices = _slices(self.outputs)
-        self.n_u = sum(p.size for p in self.inputs)
-        self.n_y = sum(p.size for p in self.outputs)
-        self.u = np.array([v for p in self.inputs for v in p.start], dtype=float)
+        self.n_u = sum(p.size for p in self.inputs if not p.is_object)
+        self.n_y = sum(p.size for p in self.outputs if not p.is_object)
+        self.u = np.array([v for p in self.inputs if not p.is_object for v in p.start], dtype=float)
         self.y = np.zeros(self.n_y)
+        self.u_obj = np.array([None] * sum(p.size for p in self.inputs if p.is_object), dtype=object)
+        self.y_obj = np.array([None] * sum(p.size for p in self.outputs if p.is_object), dtype=object)
+        self.u_obj[:] = [v for p in self.inputs if p.is_object for v in p.start]
 
     @property
     def has_feedthrough(self) -> bool:
@@ -210,8 +290,18 @@ class Block:
                 return p
         raise KeyError(name)
 
+    def in_buffer(self, port: str) -> np.ndarray:
+        """The buffer holding input ``port`` at :attr:`in_slices` ``[port]`` (``u`` or ``u_obj``)."""
+        return self.u_obj if self.input_port(port).is_object else self.u
+
+    def out_buffer(self, port: str) -> np.ndarray:
+        """The buffer holding output ``port`` at :attr:`out_slices` ``[port]`` (``y`` or ``y_obj``)."""
+        return self.y_obj if self.output_port(port).is_object else self.y
+
     def _reset_inputs(self):
-        self.u[:] = [v for p in self.inputs for v in p.start]
+        self.u[:] = [v for p in self.inputs if not p.is_object for v in p.start]
+        if self.u_obj.size:
+            self.u_obj[:] = [v for p in self.inputs if p.is_object for v in p.start]
 
     # -- life cycle ---------------------------------------------------------------------------
     def setup(self, t0: float, h: float, n_steps: int) -> None:
@@ -252,8 +342,10 @@ class Block:
 
 
 def _slices(ports) -> dict[str, slice]:
-    out, i = {}, 0
+    """Each port's slice in its buffer: numeric ports in ``u`` / ``y``, the others in ``u_obj`` / ``y_obj``."""
+    out, offset = {}, {False: 0, True: 0}
     for p in ports:
+        i = offset[p.is_object]
         out[p.name] = slice(i, i + p.size)
-        i += p.size
+        offset[p.is_object] = i + p.size
     return out

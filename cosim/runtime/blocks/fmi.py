@@ -1,61 +1,137 @@
-"""Co-simulation FMU blocks: FMI 2.0 / 3.0 through fmpy's low-level calls, ports read from the model description."""
+"""Co-simulation FMU blocks: FMI 2.0 / 3.0 through fmpy's low-level calls, ports of every type from the model description."""
 
 from __future__ import annotations
 
 import ctypes
 import shutil
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from cosim.runtime.blocks.base import Block, FMUCallError, Port, Status
-from cosim.runtime.blocks.fmi_calls import FmiCalls, calls_for
+from cosim.runtime.blocks.base import PORT_TYPES, Block, FMUCallError, Port, Status, _coerce
+from cosim.runtime.blocks.fmi_calls import FmiCalls, ValueType, calls_for
 
-__all__ = ["FMUBlock", "fmu_ports"]
+__all__ = ["FMUBlock", "fmu_ports", "variable_sizes", "UnsupportedFeature"]
 
 
-def fmu_ports(model_description, groups: Mapping[str, Sequence[str]] | None = None):
-    """Ports of an FMU from its model description.
+class UnsupportedFeature(ValueError):
+    """An FMU needs a feature this master does not offer; the message names the feature and the variables."""
+
+
+def _unit_of(v) -> str:
+    if v.unit:
+        return v.unit
+    if v.declaredType is not None and getattr(v.declaredType, "unit", None):
+        return v.declaredType.unit
+    return ""
+
+
+def _refuse_clocks(md) -> None:
+    clocks = [v.name for v in md.modelVariables if v.type == "Clock"]
+    if clocks:
+        raise UnsupportedFeature(f"FMU {md.modelName!r} declares clocks {clocks}: clocked variables need FMI 3 "
+                                 "scheduled execution or clock handling in event mode, which this master does not "
+                                 "offer")
+
+
+def variable_sizes(md, parameters: Mapping | None = None) -> dict[str, int]:
+    """Number of scalar values of every variable (FMI 3 arrays: the product of their dimensions).
+
+    A dimension given by a structural parameter takes the value in ``parameters`` if there is
+    one, else the parameter's start value.
+    """
+    parameters = dict(parameters or {})
+    by_vr = {}
+    for v in md.modelVariables:
+        by_vr.setdefault(v.valueReference, v)
+    sizes = {}
+    for v in md.modelVariables:
+        n = 1
+        for d in getattr(v, "dimensions", None) or []:
+            if d.start not in (None, ""):
+                n *= int(d.start)
+                continue
+            ref = by_vr.get(d.valueReference)
+            if ref is None:
+                raise ValueError(f"FMU {md.modelName!r}: variable {v.name!r} has a dimension given by the "
+                                 f"unknown value reference {d.valueReference}")
+            val = parameters.get(ref.name, ref.start)
+            n *= int(_split(val)[0])
+        sizes[v.name] = n
+    return sizes
+
+
+def _split(text) -> list:
+    """The values of a start attribute: FMI 3 writes arrays as space-separated values."""
+    if isinstance(text, str):
+        return text.split()
+    return list(np.ravel(text))
+
+
+def _start_values(v, size: int, type_: str):
+    family = PORT_TYPES[type_]
+    if v.start in (None, ""):
+        return {"String": "", "Binary": b""}.get(family, 0)
+    if family == "String":
+        return v.start
+    values = _split(v.start)
+    return values[0] if size == 1 and len(values) == 1 else values
+
+
+def fmu_ports(model_description, groups: Mapping[str, Sequence[str]] | None = None,
+              parameters: Mapping | None = None):
+    """Ports of an FMU from its model description: one per input / output variable of any type.
 
     Parameters
     ----------
     model_description : fmpy.model_description.ModelDescription
     groups : mapping of str to list of str, optional
-        Vector ports made of scalar variables, e.g. ``{"Qm": ["Qm_1", ..., "Qm_6"]}``; the
-        remaining real inputs/outputs become scalar ports named after the variable.
+        Vector ports made of scalar variables of one type, e.g. ``{"Qm": ["Qm_1", ..., "Qm_6"]}``;
+        the remaining inputs/outputs become ports named after the variable (an FMI 3 array
+        variable is one port of the array's size, its values in row-major order).
+    parameters : mapping, optional
+        Values of structural parameters that size arrays.
 
     Returns
     -------
     inputs, outputs : tuple of Port
-    in_vars, out_vars : list of ModelVariable
-        The scalar variables in flat port order.
+        Real / Float64 ports first (so that they fill ``u`` / ``y`` in one block), then the others.
+    in_vars, out_vars : list of (ModelVariable, int)
+        The variables and their number of values, in flat port order.
     feedthrough : dict
         Output port -> input ports, from ModelStructure (absent dependencies = all inputs).
+
+    Raises
+    ------
+    UnsupportedFeature
+        The FMU declares clocks.
     """
+    md = model_description
+    _refuse_clocks(md)
     groups = dict(groups or {})
-    real = ("Real", "Float64")
-    variables = {v.name: v for v in model_description.modelVariables}
-    ins = [v for v in model_description.modelVariables if v.causality == "input" and v.type in real]
-    outs = [v for v in model_description.modelVariables if v.causality == "output" and v.type in real]
+    sizes = variable_sizes(md, parameters)
+    variables = {v.name: v for v in md.modelVariables}
     for port, names in groups.items():
         missing = [n for n in names if n not in variables]
         if missing:
-            raise ValueError(f"FMU {model_description.modelName!r}: port {port!r} names unknown variables {missing}")
-        other = [f"{n} ({variables[n].type})" for n in names if variables[n].type not in real]
+            raise ValueError(f"FMU {md.modelName!r}: port {port!r} names unknown variables {missing}")
+        other = [f"{n} ({variables[n].causality})" for n in names if variables[n].causality not in ("input", "output")]
         if other:
-            raise ValueError(f"FMU {model_description.modelName!r}: port {port!r} groups non-Real variables {other}; "
-                             "ports carry Real values only")
+            raise ValueError(f"FMU {md.modelName!r}: port {port!r} groups variables that are not inputs or outputs "
+                             f"{other}; set parameters with parameters=")
+        types = sorted({variables[n].type for n in names})
+        if len(types) > 1:
+            listing = [f"{n} ({variables[n].type})" for n in names]
+            raise ValueError(f"FMU {md.modelName!r}: port {port!r} groups variables of different types {listing}; "
+                             "a port carries values of one type")
+        arrays = [n for n in names if sizes[n] != 1 or getattr(variables[n], "dimensions", None)]
+        if arrays:
+            raise ValueError(f"FMU {md.modelName!r}: port {port!r} groups array variables {arrays}; an array is a "
+                             "port of its own")
 
-    def unit_of(v):
-        if v.unit:
-            return v.unit
-        if v.declaredType is not None and getattr(v.declaredType, "unit", None):
-            return v.declaredType.unit
-        return ""
-
-    def build(vs, causality):
+    def build(causality):
         taken = {}
         for port, names in groups.items():
             kinds = {variables[n].causality for n in names}
@@ -63,35 +139,37 @@ def fmu_ports(model_description, groups: Mapping[str, Sequence[str]] | None = No
                 for n in names:
                     taken[n] = port
             elif causality in kinds:
-                raise ValueError(f"FMU {model_description.modelName!r}: port {port!r} mixes causalities {sorted(kinds)}")
-        ports, flat, var_port = [], [], {}
-        done = set()
-        for v in vs:
+                raise ValueError(f"FMU {md.modelName!r}: port {port!r} mixes causalities {sorted(kinds)}")
+        entries, done = [], set()
+        for v in md.modelVariables:
+            if v.causality != causality:
+                continue
             if v.name in taken:
                 port = taken[v.name]
                 if port in done:
                     continue
                 done.add(port)
                 members = [variables[n] for n in groups[port]]
-                units = tuple(unit_of(m) for m in members)
-                start = tuple(float(m.start) if m.start not in (None, "") else 0.0 for m in members)
-                ports.append(Port(port, len(members), units, start))
-                flat.extend(members)
-                for m in members:
-                    var_port[m.name] = port
+                units = tuple(_unit_of(m) for m in members)
+                start = [_start_values(m, 1, m.type) for m in members]
+                entries.append((Port(port, len(members), units, start, type=v.type), [(m, 1) for m in members]))
             else:
-                start = float(v.start) if v.start not in (None, "") else 0.0
-                ports.append(Port(v.name, 1, unit_of(v), start))
-                flat.append(v)
-                var_port[v.name] = v.name
-        return tuple(ports), flat, var_port
+                n = sizes[v.name]
+                entries.append((Port(v.name, n, _unit_of(v) if PORT_TYPES[v.type] == "float" else "",
+                                     _start_values(v, n, v.type), type=v.type), [(v, n)]))
+        # the Real / Float64 ports first: their values are one contiguous block of u / y
+        entries.sort(key=lambda e: e[0].type not in ("Real", "Float64"))
+        ports = tuple(p for p, _ in entries)
+        flat = [m for _, ms in entries for m in ms]
+        var_port = {m.name: p.name for p, ms in entries for m, _ in ms}
+        return ports, flat, var_port
 
-    inputs, in_vars, in_port = build(ins, "input")
-    outputs, out_vars, out_port = build(outs, "output")
+    inputs, in_vars, in_port = build("input")
+    outputs, out_vars, out_port = build("output")
     all_inputs = frozenset(p.name for p in inputs)
     ft = {p.name: set() for p in outputs}
-    declared = {u.variable.name: u for u in model_description.outputs}
-    for v in out_vars:
+    declared = {u.variable.name: u for u in md.outputs}
+    for v, _ in out_vars:
         unk = declared.get(v.name)
         if unk is None or unk.dependencies is None:
             ft[out_port[v.name]] |= all_inputs
@@ -100,8 +178,73 @@ def fmu_ports(model_description, groups: Mapping[str, Sequence[str]] | None = No
     return inputs, outputs, in_vars, out_vars, {k: frozenset(s) for k, s in ft.items()}
 
 
+class _Channel:
+    """The values of one FMI type crossing the C interface in one direction, bound once.
+
+    ``positions`` index the block's buffer (``u``/``y`` or ``u_obj``/``y_obj``); the values go
+    through a ctypes array of the type's C type.
+    """
+
+    def __init__(self, calls: FmiCalls, vt: ValueType, variables, buffer, positions, c, fn, setter: bool):
+        self.vt, self.buffer, self.positions = vt, buffer, np.asarray(list(positions), dtype=np.intp)
+        n_vr = len(variables)
+        self.n = n = int(sum(size for _, size in variables))
+        self.vr = (ctypes.c_uint * max(n_vr, 1))(*[v.valueReference for v, _ in variables])
+        self.name = vt.set if setter else vt.get
+        self.call = fn[self.name]
+        self._keep = []
+        if vt.kind == "bytes":
+            self.sizes = (ctypes.c_size_t * max(n, 1))()
+            self.values = (vt.ctype * max(n, 1))()
+            self.args = (c, self.vr, n_vr, self.sizes, self.values, n)
+        else:
+            self.values = (vt.ctype * max(n, 1))()
+            self.args = calls.values_args(c, self.vr, n_vr, self.values, n)
+            self.view = None if vt.kind == "str" else np.ctypeslib.as_array(self.values)[:n]
+
+    def put(self) -> int:
+        """Copy the block's values into the C array and call the setter; return the status."""
+        vals = self.buffer[self.positions]
+        kind = self.vt.kind
+        if kind == "str":
+            self._keep = [str(x).encode("utf-8") for x in vals]
+            for i, b in enumerate(self._keep):
+                self.values[i] = b
+        elif kind == "bytes":
+            data = [bytes(x) for x in vals]
+            self._keep = [ctypes.create_string_buffer(x, max(len(x), 1)) for x in data]
+            for i, (x, b) in enumerate(zip(data, self._keep)):
+                self.sizes[i] = len(x)
+                self.values[i] = ctypes.cast(b, self.vt.ctype)
+        elif self.vt.name in ("Int64", "UInt64"):
+            self.view[:] = np.array([int(x) for x in vals], dtype=self.view.dtype)
+        else:
+            self.view[:] = vals
+        return self.call(*self.args)
+
+    def take(self) -> int:
+        """Call the getter and copy the C array into the block's values; return the status."""
+        st = self.call(*self.args)
+        if st > 1:
+            return st
+        kind = self.vt.kind
+        if kind == "str":
+            self.buffer[self.positions] = [(self.values[i] or b"").decode("utf-8", "replace") for i in range(self.n)]
+        elif kind == "bytes":
+            out = np.empty(self.n, dtype=object)
+            out[:] = [ctypes.string_at(self.values[i], self.sizes[i]) if self.sizes[i] else b"" for i in range(self.n)]
+            self.buffer[self.positions] = out
+        elif self.vt.name in ("Int64", "UInt64"):
+            out = np.empty(self.n, dtype=object)
+            out[:] = self.view.tolist()
+            self.buffer[self.positions] = out
+        else:
+            self.buffer[self.positions] = self.view
+        return st
+
+
 class _FMUBase(Block):
-    """Shared FMU handling: extraction, variables, parameters, logging, freeing."""
+    """Shared FMU handling: extraction, typed variables, parameters, logging, freeing."""
 
     def __init__(self, path, name, ports, parameters, rate, interface):
         from fmpy import read_model_description
@@ -118,49 +261,32 @@ class _FMUBase(Block):
         self.fmi_version = self.calls.version
         kind = md.coSimulation if interface == "cs" else md.modelExchange
         if kind is None:
-            raise ValueError(f"FMU {str(self.path)!r} ({md.modelName}) does not support "
-                             f"{'co-simulation' if interface == 'cs' else 'model exchange'}")
+            raise UnsupportedFeature(f"FMU {str(self.path)!r} ({md.modelName}) does not support "
+                                     f"{'co-simulation' if interface == 'cs' else 'model exchange'}")
         self._kind = kind
         name = md.modelName if name is None else name
-        inputs, outputs, in_vars, out_vars, ft = fmu_ports(md, ports)
-        super().__init__(name, inputs, outputs, feedthrough=ft, rate=rate)
-        self.port_variables: dict[str, list[str]] = {}
-        for ports_, vars_ in ((inputs, in_vars), (outputs, out_vars)):
-            i = 0
-            for port in ports_:
-                self.port_variables[port.name] = [v.name for v in vars_[i:i + port.size]]
-                i += port.size
-        self._in_vr = [v.valueReference for v in in_vars]
-        self._out_vr = [v.valueReference for v in out_vars]
         self.parameters = dict(parameters or {})
-        variables = {v.name: v for v in md.modelVariables}
-        for key in self.parameters:
-            v = variables.get(key)
-            if v is None or not (v.causality == "parameter" or (v.causality == "local" and v.initial == "exact")
-                                 or (v.causality == "output" and v.initial == "exact")):
-                allowed = sorted(v.name for v in md.modelVariables if v.causality == "parameter")
-                raise ValueError(f"block {name!r}: {key!r} is not a parameter or a state start value of "
-                                 f"{md.modelName}; parameters are {allowed}")
-        # FMI 2 value references are unique per base type only: each parameter goes through the
-        # setter of its own type, and types without one here are refused by name
-        by_type: dict[str, list] = {}
-        cast = {"float": float, "int": int, "bool": bool}
-        for k, v in self.parameters.items():
-            vt = self.calls.types.get(variables[k].type)
-            if vt is None or vt.kind not in cast or vt.name not in ("Real", "Float64", "Integer", "Int32",
-                                                                    "Enumeration", "Boolean"):
-                raise ValueError(f"block {name!r}: parameter {k!r} has type {variables[k].type}, which this block "
-                                 "cannot set (Real/Float64, Integer/Int32 and Boolean are supported)")
-            if vt.kind == "int" and (isinstance(v, bool) or int(v) != v):
-                raise ValueError(f"block {name!r}: parameter {k!r} is an integer, got {v!r}")
-            if vt.kind == "bool" and not isinstance(v, (bool, np.bool_)) and v not in (0, 1):
-                raise ValueError(f"block {name!r}: parameter {k!r} is a Boolean, got {v!r}")
-            by_type.setdefault(vt.set, (vt, []))[1].append((variables[k].valueReference, cast[vt.kind](v)))
-        self._param_sets = list(by_type.values())
-        self.integer_parameters = frozenset(k for k in self.parameters
-                                            if self.calls.types[variables[k].type].kind == "int")
-        self.boolean_parameters = frozenset(k for k in self.parameters
-                                            if self.calls.types[variables[k].type].kind == "bool")
+        self._variables = {v.name: v for v in md.modelVariables}
+        inputs, outputs, in_vars, out_vars, ft = fmu_ports(md, ports, self.parameters)
+        super().__init__(name, inputs, outputs, feedthrough=ft, rate=rate)
+        self._sizes = variable_sizes(md, self.parameters)
+        self.port_variables: dict[str, list[str]] = {}
+        self._io_vars = {}
+        for ports_, vars_, key in ((inputs, in_vars, "in"), (outputs, out_vars, "out")):
+            i, flat = 0, []
+            for port in ports_:
+                taken, n = [], 0
+                while n < port.size:
+                    v, size = vars_[i]
+                    taken.append((v, size))
+                    n += size
+                    i += 1
+                self.port_variables[port.name] = [v.name for v, _ in taken]
+                flat.append((port, taken))
+            self._io_vars[key] = flat
+        self._param_items = self._check_parameters(self.parameters)
+        self.integer_parameters = frozenset(k for k, (vt, *_rest) in self._param_items.items() if vt.kind == "int")
+        self.boolean_parameters = frozenset(k for k, (vt, *_rest) in self._param_items.items() if vt.kind == "bool")
         self.can_rollback = bool(kind.canGetAndSetFMUstate)
         self._unzip = None
         self._fmu = None
@@ -168,48 +294,206 @@ class _FMUBase(Block):
         self._instantiated = False
         self._initialized = False
         self._fatal = False
-        # ctypes buffers shared with the numpy views u and y: the master writes u in place
+        # the Real / Float64 ports come first (fmu_ports): their values are u[:n_real] and y[:n_real],
+        # shared with the ctypes arrays of the one SetReal / GetReal call of every step
+        real = {"Real", "Float64"}
+        self._n_real = {key: sum(p.size for p, _ in self._io_vars[key] if p.type in real) for key in ("in", "out")}
         self._u_c = (ctypes.c_double * max(self.n_u, 1))()
         self._y_c = (ctypes.c_double * max(self.n_y, 1))()
         self.u = np.ctypeslib.as_array(self._u_c)[: self.n_u]
         self.y = np.ctypeslib.as_array(self._y_c)[: self.n_y]
         self._reset_inputs()
-        self._in_vr_c = (ctypes.c_uint * max(self.n_u, 1))(*self._in_vr)
-        self._out_vr_c = (ctypes.c_uint * max(self.n_y, 1))(*self._out_vr)
+        self._real_vars = {key: [v for p, vs in self._io_vars[key] if p.type in real for v in vs]
+                           for key in ("in", "out")}
+        self._in_vr_c = (ctypes.c_uint * max(len(self._real_vars["in"]), 1))(
+            *[v.valueReference for v, _ in self._real_vars["in"]])
+        self._out_vr_c = (ctypes.c_uint * max(len(self._real_vars["out"]), 1))(
+            *[v.valueReference for v, _ in self._real_vars["out"]])
 
-    def _set_parameters(self):
+    # -- parameters ---------------------------------------------------------------------------
+    def _check_parameters(self, values: Mapping) -> dict:
+        """``name -> (value type, variable, values, phase)``; each value checked against its variable.
+
+        ``phase`` is when it is set: ``"configuration"`` (FMI 3 structural parameters) or
+        ``"instantiated"`` (parameters and start values, before initialisation).
+        """
+        md, out = self.model_description, {}
+        for key, value in values.items():
+            v = self._variables.get(key)
+            if v is None:
+                allowed = sorted(x.name for x in md.modelVariables
+                                 if x.causality in ("parameter", "structuralParameter"))
+                raise ValueError(f"block {self.name!r}: {key!r} is not a parameter or a state start value of "
+                                 f"{md.modelName}; parameters are {allowed}")
+            phase = self._settable(v)
+            out[key] = self._typed(v, value) + (phase,)
+        return out
+
+    def _settable(self, v) -> str:
+        """When variable ``v`` may be set before initialisation, or a ValueError naming why it may not."""
+        where = f"block {self.name!r}: {v.name!r} (causality {v.causality}, variability {v.variability})"
+        if v.type == "Clock":
+            raise UnsupportedFeature(f"{where} is a clock; clocks are not supported")
+        if v.variability == "constant":
+            raise ValueError(f"{where} is a constant and cannot be set")
+        if v.causality == "structuralParameter":
+            return "configuration"
+        if v.causality == "parameter" and v.variability in ("fixed", "tunable"):
+            return "instantiated"
+        if v.causality in ("local", "output") and v.initial == "exact":
+            return "instantiated"  # the start value of a state
+        if v.causality == "calculatedParameter":
+            raise ValueError(f"{where} is a calculated parameter: the FMU computes it")
+        if v.causality == "input":
+            raise ValueError(f"{where} is an input: connect it to a signal (its port is {v.name!r})")
+        raise ValueError(f"{where} is not a parameter or a state start value; parameters are "
+                         f"{sorted(x.name for x in self.model_description.modelVariables if x.causality == 'parameter')}")
+
+    def _typed(self, v, value):
+        """``(value type, variable, values)``: ``value`` converted to the variable's type, size checked."""
+        vt = self.calls.types.get(v.type)
+        where = f"block {self.name!r}: parameter {v.name!r}"
+        if vt is None:
+            raise UnsupportedFeature(f"{where}: type {v.type} is not supported")
+        n = self._sizes[v.name] if hasattr(self, "_sizes") else variable_sizes(self.model_description)[v.name]
+        raw = [value] if isinstance(value, (str, bytes, bytearray)) or np.ndim(value) == 0 else list(np.ravel(value))
+        if len(raw) != n:
+            raise ValueError(f"{where} ({v.type}) has {n} values, got {len(raw)}")
+        vals = []
+        for x in raw:
+            if vt.kind == "int" and (isinstance(x, (bool, np.bool_)) or not float(x).is_integer()
+                                     if not isinstance(x, str) else False):
+                raise ValueError(f"{where} is an integer, got {x!r}")
+            if vt.kind == "bool" and not isinstance(x, (bool, np.bool_)) and x not in (0, 1):
+                raise ValueError(f"{where} is a Boolean, got {x!r}")
+            if vt.kind == "float" and isinstance(x, (str, bytes)):
+                raise ValueError(f"{where} is a number ({v.type}), got {x!r}")
+            try:
+                c = _coerce(v.name, v.type, int(x) if vt.kind == "int" and not isinstance(x, str) else x)
+            except ValueError as exc:
+                raise ValueError(f"{where}: {exc}") from None
+            vals.append(c if vt.kind != "int" else int(c))
+        if vt.kind == "float" and not all(np.isfinite(vals)):
+            raise ValueError(f"{where} must be finite, got {value!r}")
+        return vt, v, vals
+
+    def _put(self, items) -> None:
+        """Set ``(value type, variable, values)`` items, grouped by setter."""
         fn = self._fmu._functions
-        for vt, items in self._param_sets:
-            n = len(items)
-            vr = (ctypes.c_uint * n)(*[r for r, _ in items])
-            val = (vt.ctype * n)(*[x for _, x in items])
-            self._check(vt.set, fn[vt.set](*self.calls.values_args(self._c, vr, n, val)))
+        by_set: dict[str, list] = {}
+        for vt, v, vals, *_ in items:
+            by_set.setdefault(vt.set, []).append((vt, v, vals))
+        for call, group in by_set.items():
+            vt = group[0][0]
+            variables = [(v, len(vals)) for _, v, vals in group]
+            buffer = np.empty(sum(len(vals) for _, _, vals in group), dtype=object)
+            buffer[:] = [x for _, _, vals in group for x in vals]
+            ch = _Channel(self.calls, vt, variables, buffer, range(buffer.size), self._c, fn, setter=True)
+            self._check(call, ch.put())
 
+    def _set_parameters(self, phase: str = "instantiated"):
+        self._put([item for item in self._param_items.values() if item[3] == phase])
+
+    def _configure(self):
+        """FMI 3 structural parameters, set in configuration mode."""
+        items = [item for item in self._param_items.values() if item[3] == "configuration"]
+        if not items:
+            return
+        fn = self._fmu._functions
+        self._check("fmi3EnterConfigurationMode", fn["fmi3EnterConfigurationMode"](self._c))
+        self._put(items)
+        self._check("fmi3ExitConfigurationMode", fn["fmi3ExitConfigurationMode"](self._c))
+
+    def set_parameters(self, values: Mapping) -> None:
+        """Set parameters: before :meth:`setup` any settable one; between steps the tunable ones.
+
+        Raises
+        ------
+        ValueError
+            A variable that is not a parameter, a fixed or structural parameter after
+            initialisation, or a value of the wrong type or size; the message names the variable.
+        """
+        if not self._initialized:
+            items = self._check_parameters(values)
+            if any(item[3] == "configuration" for item in items.values()):
+                bad = [k for k, item in items.items() if item[3] == "configuration"
+                       and self._sizes[k] != variable_sizes(self.model_description, {**self.parameters,
+                                                                                    **values})[k]]
+                if bad:
+                    raise ValueError(f"block {self.name!r}: structural parameters {bad} size the ports; give them "
+                                     "when the block is made")
+            self.parameters.update(values)
+            self._param_items.update(items)
+            return
+        items = []
+        for key, value in values.items():
+            v = self._variables.get(key)
+            if v is None or v.causality not in ("parameter", "structuralParameter") or v.variability != "tunable" \
+                    or v.causality == "structuralParameter":
+                what = "no variable" if v is None else f"causality {v.causality}, variability {v.variability}"
+                raise ValueError(f"block {self.name!r}: {key!r} ({what}) cannot be set after initialisation; only "
+                                 "tunable parameters (causality parameter, variability tunable) can")
+            items.append(self._typed(v, value))
+        self._apply_tunable(items)
+        self.parameters.update(values)
+
+    def _apply_tunable(self, items) -> None:
+        self._put(items)
+
+    # -- inputs and outputs -------------------------------------------------------------------
     def _bind_io(self):
-        """Pre-build the argument tuples of the per-step input and output calls (no allocation per step)."""
+        """Bind the per-step input and output calls once: one SetReal / GetReal call on ``u`` / ``y``
+        for the Real ports, one channel per other type."""
         fn, calls = self._fmu._functions, self.calls
         real = calls.types["Real" if calls.version == 2 else "Float64"]
         self._set, self._get = fn[real.set], fn[real.get]
         self._set_name, self._get_name = real.set, real.get
-        self._set_args = calls.values_args(self._c, self._in_vr_c, self.n_u, self._u_c)
-        self._get_args = calls.values_args(self._c, self._out_vr_c, self.n_y, self._y_c)
+        n_in, n_out = self._n_real["in"], self._n_real["out"]
+        self._set_args = calls.values_args(self._c, self._in_vr_c, len(self._real_vars["in"]), self._u_c, n_in)
+        self._get_args = calls.values_args(self._c, self._out_vr_c, len(self._real_vars["out"]), self._y_c, n_out)
+        self._in_channels = self._channels("in", fn, setter=True)
+        self._out_channels = self._channels("out", fn, setter=False)
+
+    def _channels(self, key, fn, setter):
+        groups: dict[str, tuple] = {}
+        slices = self.in_slices if key == "in" else self.out_slices
+        for port, members in self._io_vars[key]:
+            if port.type in ("Real", "Float64"):
+                continue
+            vt = self.calls.types[port.type]
+            buf = (self.in_buffer if key == "in" else self.out_buffer)(port.name)
+            # FMI 3 Enumerations share fmi3SetInt64 with Int64 ports, but not their buffer
+            entry = groups.setdefault((vt.set, port.is_object), (vt, buf, [], []))
+            entry[2].extend(members)
+            entry[3].extend(range(slices[port.name].start, slices[port.name].stop))
+        return [_Channel(self.calls, vt, members, buf, positions, self._c, fn, setter)
+                for vt, buf, members, positions in groups.values()]
 
     def _set_inputs(self):
-        if self.n_u:
+        if self._n_real["in"]:
             st = self._set(*self._set_args)
             if st > 1:
                 self._check(self._set_name, st)
+        for ch in self._in_channels:
+            st = ch.put()
+            if st > 1:
+                self._check(ch.name, st)
 
     def _get_outputs(self):
-        if self.n_y:
+        if self._n_real["out"]:
             st = self._get(*self._get_args)
             if st > 1:
                 self._check(self._get_name, st)
+        for ch in self._out_channels:
+            st = ch.take()
+            if st > 1:
+                self._check(ch.name, st)
 
     def evaluate(self, t):
         self._set_inputs()
         self._get_outputs()
 
+    # -- logging, life cycle ------------------------------------------------------------------
     def _record_log(self, status, category, message):
         text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
         self.log.append((int(status), text))
@@ -305,12 +589,24 @@ class FMUBlock(_FMUBase):
     name : str, optional
         Block name (default: the model name).
     ports : mapping of str to list of str, optional
-        Vector ports grouped from scalar variables (see :func:`fmu_ports`).
-    parameters : mapping of str to float, optional
-        Values of parameters and start values of states (``initial="exact"``), set before
-        initialisation.
+        Vector ports grouped from scalar variables of one type (see :func:`fmu_ports`).
+    parameters : mapping of str to value, optional
+        Values of parameters (any type: numbers, Booleans, strings, bytes, arrays), of FMI 3
+        structural parameters (set in configuration mode; they may size array ports) and start
+        values of states (``initial="exact"``), set before initialisation. Tunable parameters
+        can be changed between steps with :meth:`set_parameters`.
     rate : int
         Multiple of the base step.
+    event_mode : bool
+        FMI 3: handle the FMU's events in event mode (``eventModeUsed``) when ``doStep`` reports
+        ``eventHandlingNeeded``; needs ``hasEventMode``.
+    early_return : bool
+        FMI 3: let ``doStep`` return early at an internal event (``earlyReturnAllowed``); the block
+        handles the event and completes its step from ``lastSuccessfulTime``. Needs
+        ``canReturnEarlyAfterIntermediateUpdate``.
+    intermediate_update : callable, optional
+        FMI 3: ``intermediate_update(time, can_return_early) -> bool``, called by the FMU
+        inside ``doStep`` (``providesIntermediateUpdate``); True asks for an early return.
 
     Notes
     -----
@@ -318,22 +614,49 @@ class FMUBlock(_FMUBase):
     ``dependencies`` attribute depends on every input). Rollback is available when the FMU
     declares ``canGetAndSetFMUstate``. Every FMI status above Warning raises
     :class:`FMUCallError`, except the DISCARD / ERROR / FATAL of ``DoStep``, which
-    :meth:`step` returns to the master.
+    :meth:`step` returns to the master. An FMU's request to end the simulation (FMI 2:
+    ``fmi2Discard`` with ``fmi2Terminated``; FMI 3: ``terminateSimulation``) is returned as
+    :attr:`Status.TERMINATED`, with :attr:`terminated_at` (s) and :attr:`terminate_reason`.
     """
 
     def __init__(self, path, name: str | None = None, *, ports: Mapping[str, Sequence[str]] | None = None,
-                 parameters: Mapping[str, float] | None = None, rate: int = 1):
+                 parameters: Mapping | None = None, rate: int = 1, event_mode: bool = False,
+                 early_return: bool = False, intermediate_update: Callable | None = None):
         super().__init__(path, name, ports, parameters, rate, "cs")
+        cs = self._kind
+        for flag, wanted, needs in (("event_mode", event_mode, "hasEventMode"),
+                                    ("early_return", early_return, "canReturnEarlyAfterIntermediateUpdate"),
+                                    ("intermediate_update", intermediate_update is not None,
+                                     "providesIntermediateUpdate")):
+            if wanted and (self.fmi_version != 3 or not getattr(cs, needs, False)):
+                raise UnsupportedFeature(f"block {self.name!r}: {flag} needs an FMI 3 FMU that declares {needs}; "
+                                         f"{self.model_description.modelName} (FMI {self.model_description.fmiVersion})"
+                                         " does not")
+        if intermediate_update is not None and not callable(intermediate_update):
+            raise ValueError(f"block {self.name!r}: intermediate_update must be callable, got {intermediate_update!r}")
+        self.event_mode, self.early_return = bool(event_mode), bool(early_return)
+        self.intermediate_update = intermediate_update
         self._state = ctypes.c_void_p()
+        self.terminated_at: float | None = None
+        self.terminate_reason = ""
+        #: FMI 3 events handled in event mode, and early returns, in the last run
+        self.events = 0
+        self.early_returns = 0
 
     def setup(self, t0, h, n_steps):
         from fmpy.fmi2 import FMU2Slave
         from fmpy.fmi3 import FMU3Slave
 
         self._reset_inputs()
+        self.terminated_at, self.terminate_reason, self.events, self.early_returns = None, "", 0, 0
         fmu = self._open({2: FMU2Slave, 3: FMU3Slave}[self.fmi_version])
         fn = fmu._functions
-        self._instantiate(fmu)
+        options = {}
+        if self.fmi_version == 3:
+            options = dict(eventModeUsed=self.event_mode, earlyReturnAllowed=self.early_return)
+            if self.intermediate_update is not None:
+                options["intermediateUpdate"] = self._on_intermediate_update
+        self._instantiate(fmu, **options)
         self._state = ctypes.c_void_p()
         self._bind_io()
         self._do = fn[self.calls.name("DoStep")]
@@ -343,27 +666,95 @@ class FMUBlock(_FMUBase):
         self._last = ctypes.c_double()
         self._step_out = tuple(ctypes.byref(f) for f in self._flags) + \
             ((ctypes.byref(self._last),) if self._flags else ())
-        self._terminate_flag = self._flags[1:2]
+        self._configure()
         self._set_parameters()
         self.calls.enter_initialization(fn, self._check, self._c, t0)
         self._initialized = True
         self._set_inputs()
         call = self.calls.name("ExitInitializationMode")
         self._check(call, fn[call](self._c))
+        if self.event_mode:
+            # FMI 3 with event mode: the FMU starts in event mode after initialisation
+            if self._update_discrete_states(t0):
+                raise FMUCallError(self.name, "fmi3UpdateDiscreteStates", Status.ERROR,
+                                   "the FMU asked to terminate during initialisation")
+            self._check("fmi3EnterStepMode", fn["fmi3EnterStepMode"](self._c))
         self._get_outputs()
+
+    def _on_intermediate_update(self, env, time, set_requested, get_allowed, step_finished, can_return_early,
+                                early_return_requested, early_return_time):
+        try:
+            ask = bool(self.intermediate_update(float(time), bool(can_return_early)))
+        except Exception as exc:  # an exception cannot cross the C callback: log it and go on
+            self._record_log(Status.ERROR, b"intermediateUpdate", f"intermediate_update raised {exc!r}")
+            ask = False
+        early_return_requested[0] = ask and bool(can_return_early)
+        early_return_time[0] = float(time)
+
+    def _update_discrete_states(self, t) -> bool:
+        """Event iteration until the discrete states are stable; True when the FMU asks to terminate."""
+        fn = self._fmu._functions
+        for _ in range(1000):
+            update = self.calls.update_discrete_states(fn, self._check, self._c)
+            if update.terminate:
+                return True
+            if not update.again:
+                return False
+        raise FMUCallError(self.name, self.calls.update_discrete, Status.ERROR,
+                           f"the discrete states did not settle after 1000 event iterations at t = {t:.6g} s")
 
     def step(self, t, h):
         self._set_inputs()
         st = self._do(self._c, t, h, not self.may_roll_back, *self._step_out)
-        for flag in self._terminate_flag:
-            if st <= 1 and flag.value:
-                return Status.ERROR  # the FMU asked to terminate the simulation
+        if self._flags and st <= 1 and (self._flags[0] or self._flags[1] or self._flags[2]):
+            st = self._after_fmi3_step(t, h, st)
+        elif st == Status.DISCARD and self.fmi_version == 2 and self._fmi2_terminated():
+            self._get_outputs()  # the values at the last successful time
+            return Status.TERMINATED
         if st >= Status.FATAL:
             self._fatal = True
-        if st > 1:
+        if st > 1 and st != Status.TERMINATED:
             return Status(st) if st in range(5) else Status.ERROR
         self._get_outputs()
         return Status(st)
+
+    def _after_fmi3_step(self, t, h, st) -> int:
+        """FMI 3 doStep flags: events in event mode, early returns completed, terminate requests."""
+        fn = self._fmu._functions
+        end = t + h
+        while True:
+            event, terminate, early = (bool(f.value) for f in self._flags)
+            if terminate:
+                self.terminated_at, self.terminate_reason = float(self._last.value), "terminateSimulation"
+                return Status.TERMINATED
+            t_now = float(self._last.value) if early else end
+            if event and self.event_mode:
+                self.events += 1
+                self._check("fmi3EnterEventMode", fn["fmi3EnterEventMode"](self._c))
+                if self._update_discrete_states(t_now):
+                    self.terminated_at, self.terminate_reason = t_now, "terminateSimulation (event update)"
+                    return Status.TERMINATED
+                self._check("fmi3EnterStepMode", fn["fmi3EnterStepMode"](self._c))
+            if not early or end - t_now <= 1e-12 * max(1.0, abs(end)):
+                return st
+            # an early return: go on from where the FMU stopped to the end of this block step
+            self.early_returns += 1
+            st = self._do(self._c, t_now, end - t_now, not self.may_roll_back, *self._step_out)
+            if st > 1:
+                return st
+
+    def _fmi2_terminated(self) -> bool:
+        """After fmi2Discard: did the FMU terminate (fmi2Terminated), and when (fmi2LastSuccessfulTime)?"""
+        from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+
+        fn = self._fmu._functions
+        flag, last = ctypes.c_int(), ctypes.c_double()
+        if fn["fmi2GetBooleanStatus"](self._c, fmi2Terminated, ctypes.byref(flag)) > 1 or not flag.value:
+            return False
+        if fn["fmi2GetRealStatus"](self._c, fmi2LastSuccessfulTime, ctypes.byref(last)) <= 1:
+            self.terminated_at = float(last.value)
+        self.terminate_reason = "fmi2Discard with fmi2Terminated"
+        return True
 
     def save(self):
         if not self.can_rollback:

@@ -106,9 +106,11 @@ class FmiCalls:
         """One ``NewDiscreteStates`` (FMI 2, an event-info struct) or ``UpdateDiscreteStates`` (FMI 3, pointers)."""
         return self._update(fn, check, c)
 
-    def values_args(self, c, vr, n: int, values) -> tuple:
-        """Arguments of a getter or setter of ``n`` scalar values."""
-        return (c, vr, n, values, n) if self.counted else (c, vr, n, values)
+    def values_args(self, c, vr, n_vr: int, values, n_values: int | None = None) -> tuple:
+        """Arguments of a getter or setter of ``n_vr`` variables holding ``n_values`` values (FMI 3 arrays)."""
+        if self.counted:
+            return (c, vr, n_vr, values, n_vr if n_values is None else n_values)
+        return (c, vr, n_vr, values)
 
     def enter_initialization(self, fn, check, c, t0: float, *, tolerance: float | None = None,
                              stop_time: float | None = None) -> None:
