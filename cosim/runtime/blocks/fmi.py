@@ -31,8 +31,10 @@ def _unit_of(v) -> str:
 def _refuse_clocks(md) -> None:
     clocks = [v.name for v in md.modelVariables if v.type == "Clock"]
     if clocks:
-        raise UnsupportedFeature(f"FMU {md.modelName!r} declares clocks {clocks}: clocked variables need FMI 3 "
-                                 "scheduled execution or clock handling in event mode, which this master does not "
+        only = " (its only interface is scheduled execution)" if md.scheduledExecution is not None \
+            and md.coSimulation is None and md.modelExchange is None else ""
+        raise UnsupportedFeature(f"FMU {md.modelName!r} declares clocks {clocks}{only}: clocked variables need FMI 3 "
+                                 "scheduled execution or clock activation in event mode, which this master does not "
                                  "offer")
 
 
@@ -77,7 +79,10 @@ def _start_values(v, size: int, type_: str):
     if family == "String":
         return v.start
     values = _split(v.start)
-    return values[0] if size == 1 and len(values) == 1 else values
+    if len(values) == size:
+        return values[0] if size == 1 else values
+    # an array resized by a structural parameter: the declared start values no longer fit it
+    return values[0] if len(values) == 1 else 0
 
 
 def fmu_ports(model_description, groups: Mapping[str, Sequence[str]] | None = None,
@@ -259,6 +264,7 @@ class _FMUBase(Block):
         except ValueError:
             raise ValueError(f"FMU {str(self.path)!r}: FMI version must be 2.x or 3.x, got {md.fmiVersion}") from None
         self.fmi_version = self.calls.version
+        _refuse_clocks(md)
         kind = md.coSimulation if interface == "cs" else md.modelExchange
         if kind is None:
             raise UnsupportedFeature(f"FMU {str(self.path)!r} ({md.modelName}) does not support "

@@ -85,7 +85,6 @@ class ModelExchangeBlock(_FMUBase):
         self.n_x = sum(self._sizes[d.variable.name] for d in md.derivatives)
         self.n_z = int(md.numberOfEventIndicators or 0)
         self._discrete_ports = self._discrete_inputs()
-        self._real_discrete = any(p.type in ("Real", "Float64") for p in self._discrete_ports)
         self._state_kind = "fmu" if self._kind.canGetAndSetFMUstate else "x"
         self.can_rollback = self._state_kind == "fmu" or (self.n_z == 0 and not self._discrete_ports)
         self._x_c = (ctypes.c_double * max(self.n_x, 1))()
@@ -298,12 +297,36 @@ class ModelExchangeBlock(_FMUBase):
         self._get_outputs()
         return Status.TERMINATED
 
+    def _bind_io(self):
+        super()._bind_io()
+        from cosim.runtime.blocks.fmi import _Channel
+
+        # the continuous inputs (floating-point, variability continuous) may be set in continuous-time
+        # mode; the discrete ones only in event mode (by _set_inputs, which sets every input)
+        members, positions = [], []
+        for port, vs in self._io_vars["in"]:
+            if port not in self._discrete_ports and port.type in ("Real", "Float64"):
+                members.extend(vs)
+                positions.extend(range(self.in_slices[port.name].start, self.in_slices[port.name].stop))
+        real = self.calls.types["Real" if self.fmi_version == 2 else "Float64"]
+        self._continuous_in = _Channel(self.calls, real, members, self.u, positions, self._c, self._fmu._functions,
+                                       setter=True) if members else None
+        self._other_continuous = [ch for ch in self._in_channels
+                                  if ch.vt.kind == "float" and all(not self._is_discrete_vr(v) for v in ch.vr)]
+
+    def _is_discrete_vr(self, vr):
+        return any(v.valueReference == vr for p in self._discrete_ports for v, _ in
+                   next(vs for q, vs in self._io_vars["in"] if q is p))
+
     def _set_continuous_inputs(self):
-        # the Real inputs; in an FMU with discrete Real inputs they are all set in event mode
-        if self._n_real["in"] and not self._real_discrete:
-            st = self._set(*self._set_args)
+        if self._continuous_in is not None:
+            st = self._continuous_in.put()
             if st > 1:
-                self._check(self._set_name, st)
+                self._check(self._continuous_in.name, st)
+        for ch in self._other_continuous:
+            st = ch.put()
+            if st > 1:
+                self._check(ch.name, st)
 
     def _cvode_segment(self, t_stop):
         t_now, x, roots = self._solver.advance(t_stop)

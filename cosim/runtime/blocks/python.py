@@ -21,7 +21,9 @@ class PythonBlock(Block):
         Block name.
     outfcn : callable
         ``outfcn(t, x, u, params) -> y``: outputs (flat, in output port order) from time (s),
-        state ``x`` and flat inputs ``u`` (input port order).
+        state ``x`` and flat inputs ``u`` (input port order). With ports of type String, Binary,
+        Int64 or UInt64, ``u`` and ``y`` are sequences of Python values (str, bytes, int, float)
+        in port order.
     updfcn : callable, optional
         ``updfcn(t, x, u, params)``: the state derivative ``dx/dt`` (``kind="continuous"``,
         integrated by RK4 with ``substeps`` stages per block step) or the next state
@@ -78,26 +80,42 @@ class PythonBlock(Block):
         self.kind, self.substeps = kind, substeps
         self.x = self.x0.copy()
         self._saved = self.x0.copy()
+        self._objects = bool(self.u_obj.size or self.y_obj.size)
+
+    def _inputs(self):
+        """``u`` for the functions: the numeric inputs, or with String / Binary / 64-bit ports every input in port
+        order (an object array)."""
+        if not self._objects:
+            return self.u
+        return np.concatenate([self.in_buffer(p.name)[self.in_slices[p.name]] for p in self.inputs]).astype(object) \
+            if self.inputs else np.empty(0, dtype=object)
 
     def _out(self, t):
-        y = self.outfcn(t, self.x, self.u, self.params)
-        self.y[:] = y
+        if not self._objects:
+            self.y[:] = self.outfcn(t, self.x, self.u, self.params)
+            return
+        values = list(self.outfcn(t, self.x, self._inputs(), self.params))
+        i = 0
+        for p in self.outputs:
+            self.out_buffer(p.name)[self.out_slices[p.name]] = values[i:i + p.size]
+            i += p.size
 
     def setup(self, t0, h, n_steps):
         self.x = self.x0.copy()
         self._reset_inputs()
-        y = np.asarray(self.outfcn(t0, self.x, self.u, self.params), dtype=float).ravel()
-        if y.shape != (self.n_y,):
-            raise ValueError(f"block {self.name!r}: outfcn returned {y.shape[0]} values, "
-                             f"expected {self.n_y} (outputs {[p.name for p in self.outputs]})")
-        self.y[:] = y
+        y = self.outfcn(t0, self.x, self._inputs(), self.params)
+        n = len(y) if self._objects else np.asarray(y, dtype=float).size
+        if n != self.n_y + self.y_obj.size:
+            raise ValueError(f"block {self.name!r}: outfcn returned {n} values, "
+                             f"expected {self.n_y + self.y_obj.size} (outputs {[p.name for p in self.outputs]})")
+        self._out(t0)
 
     def evaluate(self, t):
         self._out(t)
 
     def step(self, t, h):
         if self.updfcn is not None:
-            f, u, p = self.updfcn, self.u, self.params
+            f, u, p = self.updfcn, self._inputs(), self.params
             try:
                 if self.kind == "discrete":
                     x = np.asarray(f(t, self.x, u, p), dtype=float)
