@@ -281,3 +281,25 @@ def test_a_structural_parameter_is_set_in_configuration_mode():
     ref = fmpy_run(path, "ModelExchange", t0, t0 + 1.0, 0.1, relative_tolerance=1e-10, start_values={"dae": True})
     compare(at_grid(runs[True], ref, ["y1", "y2", "y3"]), 1e-5)
     assert np.all(runs[True]["m.y3"] == 0.0) and runs[False]["m.y3"][-1] > 1e-2
+
+
+def test_ssp_export_writes_typed_connectors_and_refuses_what_ssp_cannot_hold(tmp_path):
+    import zipfile
+
+    from fmpy.ssp.ssd import read_ssd
+
+    from cosim.runtime.ssp import export_ssp, import_ssp
+
+    sys_ = System([FMUBlock(fmu("2.0", "Stair"), "stair"), FMUBlock(fmu("2.0", "Resource"), "res")])
+    ssp = export_ssp(sys_, tmp_path / "typed.ssp", stop_time=2.0, step_size=0.2)
+    read_ssd(str(ssp), validate=True)  # the SSP 1.0 schema
+    xml = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
+    assert '<ssd:Connector name="counter" kind="output"><ssc:Integer /></ssd:Connector>' in xml
+    back, _, _ = import_ssp(ssp, extract_to=tmp_path / "x")
+    a, b = sys_.run(t_end=2.0, h=0.2), back.run(t_end=2.0, h=0.2)
+    assert a["stair.counter"].tolist() == b["stair.counter"].tolist() and b["res.y"].tolist() == [97] * 11
+    with pytest.raises(ValueError, match=r"port ft.Enumeration_input has type Enumeration, which this export does "
+                                         "not write"):
+        export_ssp(System([FMUBlock(fmu("2.0", "Feedthrough"), "ft")]), tmp_path / "enum.ssp")
+    with pytest.raises(ValueError, match=r"port ss.u is an FMI 3 array of 3 values; SSP 1.0 connectors are scalars"):
+        export_ssp(System([FMUBlock(fmu("3.0", "StateSpace"), "ss")]), tmp_path / "array.ssp")

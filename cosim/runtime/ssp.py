@@ -25,6 +25,8 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from cosim.runtime.blocks import FMUBlock
 from cosim.runtime.system import System
 
@@ -81,6 +83,23 @@ def _scalar_names(block: FMUBlock, port: str) -> list[str]:
     return block.port_variables[port]
 
 
+#: SSP 1.0 connector types of the port families it has
+_SSP_TYPES = {"float": "Real", "String": "String", "Boolean": "Boolean",
+              **{t: "Integer" for t in ("Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64")}}
+
+
+def _connector_type(block, port, n_variables: int) -> str:
+    """The ``ssc`` element of a port's connectors; ports SSP 1.0 cannot express are refused by name."""
+    if n_variables != port.size:
+        raise ValueError(f"SSP 1.0 export: port {block.name}.{port.name} is an FMI 3 array of {port.size} values; "
+                         "SSP 1.0 connectors are scalars")
+    element = _SSP_TYPES.get(port.family)
+    if element is None:
+        raise ValueError(f"SSP 1.0 export: port {block.name}.{port.name} has type {port.type}, which this export "
+                         "does not write (Real, Integer types, Boolean and String are supported)")
+    return element
+
+
 def export_ssp(system: System, path, *, name: str = "system", start_time: float = 0.0,
                stop_time: float | None = None, step_size: float | None = None,
                parameter_set: str = "initialValues") -> Path:
@@ -134,10 +153,11 @@ def export_ssp(system: System, path, *, name: str = "system", start_time: float 
             for port in ports:
                 names = _scalar_names(b, port.name)
                 unit = port.unit if isinstance(port.unit, tuple) else (port.unit,) * port.size
+                element = _connector_type(b, port, len(names))
                 for var, u in zip(names, unit):
                     c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": var, "kind": kind})
-                    ET.SubElement(c, _q("ssc", "Real"), {"unit": u} if u else {})
-                    if u:
+                    ET.SubElement(c, _q("ssc", element), {"unit": u} if u and element == "Real" else {})
+                    if u and element == "Real":
                         units.add(u)
         if b.parameters:
             pb = ET.SubElement(comp, _q("ssd", "ParameterBindings"))
@@ -147,13 +167,19 @@ def export_ssp(system: System, path, *, name: str = "system", start_time: float 
             params = ET.SubElement(pset, _q("ssv", "Parameters"))
             for key, val in b.parameters.items():
                 p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": key})
-                if key in b.boolean_parameters:
+                if isinstance(val, str):
+                    ET.SubElement(p, _q("ssv", "String"), {"value": val})
+                elif np.ndim(val) or isinstance(val, (bytes, bytearray)):
+                    raise ValueError(f"SSP 1.0 export: parameter {key!r} of block {b.name!r} is an array or binary "
+                                     f"value, which SSP 1.0 parameter sets cannot hold")
+                elif key in b.boolean_parameters:
                     ET.SubElement(p, _q("ssv", "Boolean"), {"value": "true" if val else "false"})
                 elif key in b.integer_parameters:
                     ET.SubElement(p, _q("ssv", "Integer"), {"value": str(int(val))})
                 else:
                     ET.SubElement(p, _q("ssv", "Real"), {"value": repr(float(val))})
-    connections = ET.SubElement(sysel, _q("ssd", "Connections"))
+    # the schema wants at least one Connection inside Connections
+    connections = ET.SubElement(sysel, _q("ssd", "Connections")) if system.connections else None
     blocks = system.blocks
     for src, dst in system.connections:
         (sb, sp), (db, dp) = src.split("."), dst.split(".")
