@@ -174,3 +174,27 @@ def test_an_error_inside_an_iterated_loop_names_the_fmu_that_rejected_the_value(
     assert "block 'motor'" in str(err) and "fmi2SetReal" in str(err) and "outside its range" in str(err)
     # the loop's solution u = 2000 t / (1 - 0.1 * 0.5) first leaves [-1000, 1000] at t = 0.5 s (u = 1052.6)
     assert err.time == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_model_exchange_discard_of_a_trial_state_is_retried(version):
+    """The pendulum's ME FMU discards trial states beyond |phi| = 3 rad; the true swing stays below (Discard retry).
+
+    From phi = 2.5 rad, omega = 1.5 rad/s gravity turns the pendulum back near 2.7 rad, but RK4's second stage over a
+    1 s step tries phi = 2.5 + 0.5 * 1.5 = 3.25 rad.
+    """
+    from _fmu_helpers import built
+
+    path = built("Pendulum", version)
+    start = {"phi": 2.5, "omega": 1.5}
+    with pytest.raises(CosimError) as e:
+        System([ModelExchangeBlock(path, "p", parameters=start)]).run(t_end=2.0, h=1.0)
+    assert e.value.status == "DISCARD" and e.value.block == "p" and "outside the valid domain" in str(e.value)
+    res = System([ModelExchangeBlock(path, "p", parameters=start)]).run(t_end=2.0, h=1.0, discard_retries=4)
+    # the retry ran the first 1 s step as two RK4 steps of 0.5 s after rolling back: as two sub-steps do
+    halves = System([ModelExchangeBlock(path, "p", parameters=start, substeps=2)]).run(t_end=2.0, h=1.0)
+    np.testing.assert_allclose(res.data[:2], halves.data[:2], rtol=1e-12, atol=1e-12)
+    assert res.summary()["completed"]
+    cvode = System([ModelExchangeBlock(path, "p", parameters=start, integrator="cvode", rtol=1e-10, atol=1e-12)]
+                   ).run(t_end=2.0, h=1.0)  # CVODE retries a discarded trial point itself
+    assert np.all(np.abs(res["p.phi"]) < 3.0) and np.all(np.abs(cvode["p.phi"]) < 3.0)
