@@ -304,6 +304,7 @@ class _FMUBase(Block):
         # shared with the ctypes arrays of the one SetReal / GetReal call of every step
         real = {"Real", "Float64"}
         self._n_real = {key: sum(p.size for p, _ in self._io_vars[key] if p.type in real) for key in ("in", "out")}
+        self._n_real_in, self._n_real_out = self._n_real["in"], self._n_real["out"]
         self._u_c = (ctypes.c_double * max(self.n_u, 1))()
         self._y_c = (ctypes.c_double * max(self.n_y, 1))()
         self.u = np.ctypeslib.as_array(self._u_c)[: self.n_u]
@@ -476,24 +477,26 @@ class _FMUBase(Block):
                 for vt, buf, members, positions in groups.values()]
 
     def _set_inputs(self):
-        if self._n_real["in"]:
+        if self._n_real_in:
             st = self._set(*self._set_args)
             if st > 1:
                 self._check(self._set_name, st)
-        for ch in self._in_channels:
-            st = ch.put()
-            if st > 1:
-                self._check(ch.name, st)
+        if self._in_channels:
+            for ch in self._in_channels:
+                st = ch.put()
+                if st > 1:
+                    self._check(ch.name, st)
 
     def _get_outputs(self):
-        if self._n_real["out"]:
+        if self._n_real_out:
             st = self._get(*self._get_args)
             if st > 1:
                 self._check(self._get_name, st)
-        for ch in self._out_channels:
-            st = ch.take()
-            if st > 1:
-                self._check(ch.name, st)
+        if self._out_channels:
+            for ch in self._out_channels:
+                st = ch.take()
+                if st > 1:
+                    self._check(ch.name, st)
 
     def evaluate(self, t):
         self._set_inputs()
@@ -580,6 +583,8 @@ def _instantiate_fmi3(block, fmu, **options):
     fmu.instantiate(logMessage=lambda env, status, category, message: block._record_log(status, category, message),
                     **options)
 
+
+_STATUS = (Status.OK, Status.WARNING)
 
 #: fmpy's instantiate of each version: the FMI 2 logger travels in a callback struct, FMI 3's alone
 _INSTANTIATE = {2: _instantiate_fmi2, 3: _instantiate_fmi3}
@@ -712,12 +717,20 @@ class FMUBlock(_FMUBase):
     def step(self, t, h):
         self._set_inputs()
         st = self._do(self._c, t, h, not self.may_roll_back, *self._step_out)
-        if self._flags and st <= 1 and (self._flags[0] or self._flags[1] or self._flags[2]):
+        flags = self._flags
+        if st > 1 or (flags and (flags[0].value or flags[1].value or flags[2].value)):
+            return self._unusual_step(t, h, st)
+        self._get_outputs()
+        return _STATUS[st]
+
+    def _unusual_step(self, t, h, st):
+        """A doStep that did not just succeed: FMI 3 flags, a terminate request, Discard, Error, Fatal."""
+        if self._flags and st <= 1:
             st = self._after_fmi3_step(t, h, st)
         elif st == Status.DISCARD and self.fmi_version == 2 and self._fmi2_terminated():
             self._get_outputs()  # the values at the last successful time
             return Status.TERMINATED
-        if st >= Status.FATAL:
+        if st >= Status.FATAL and st != Status.TERMINATED:
             self._fatal = True
         if st > 1 and st != Status.TERMINATED:
             return Status(st) if st in range(5) else Status.ERROR
