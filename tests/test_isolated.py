@@ -15,9 +15,9 @@ def source():
 
 
 @pytest.mark.parametrize("how, cause", [("segfault", "the process died (signal SIGSEGV)"),
-                                        ("hang", "no answer within 2 s (the FMU hangs)")])
+                                        ("hang", "no answer within 3 s (the FMU hangs)")])
 def test_a_crash_or_a_hang_is_a_named_error_and_the_master_survives(how, cause):
-    blk = IsolatedBlock(Faulty, "faulty", how=how, t_fail=0.25, timeout=2.0)
+    blk = IsolatedBlock(Faulty, "faulty", how=how, t_fail=0.25, timeout=3.0)
     with pytest.raises(CosimError) as e:
         System([source(), blk], [("src.y", "faulty.u")]).run(t_end=1.0, h=0.1)
     err = e.value

@@ -25,6 +25,9 @@ from cosim.runtime.blocks.base import Block, FMUCallError, Status
 
 __all__ = ["IsolatedBlock", "IsolatedBlockError"]
 
+#: seconds a child process may take to start and build its block (imports included)
+_START_TIMEOUT = 120.0
+
 
 class IsolatedBlockError(RuntimeError):
     """The process of an isolated block died or did not answer in time; ``call`` names what it was doing."""
@@ -100,7 +103,8 @@ class IsolatedBlock(Block):
     *args, **kwargs
         Passed to ``factory`` in the child; they must be picklable (paths, names, numbers).
     timeout : float
-        Seconds each call may take before the child is killed (s).
+        Seconds each call may take before the child is killed (s); starting the child and building
+        the block there may take up to two minutes (a loaded machine importing numpy and fmpy).
 
     Examples
     --------
@@ -141,7 +145,8 @@ class IsolatedBlock(Block):
         self._proc.start()
         child.close()
         self._conn = parent
-        self._answer("start")
+        # a new interpreter imports numpy, fmpy and the block's module first: not the FMU's time
+        self._answer("start", max(self.timeout, _START_TIMEOUT))
 
     def _stop(self):
         proc, conn, self._proc, self._conn = self._proc, self._conn, None, None
@@ -153,15 +158,16 @@ class IsolatedBlock(Block):
                 proc.kill()
                 proc.join(timeout=5.0)
 
-    def _answer(self, call):
+    def _answer(self, call, timeout=None):
         conn, proc = self._conn, self._proc
+        timeout = self.timeout if timeout is None else timeout
         try:
-            ready = conn.poll(self.timeout)
+            ready = conn.poll(timeout)
         except (EOFError, OSError):
             ready = True
         if not ready:
             self._stop()
-            raise IsolatedBlockError(self.name, call, f"no answer within {self.timeout:g} s (the FMU hangs)")
+            raise IsolatedBlockError(self.name, call, f"no answer within {timeout:g} s (the FMU hangs)")
         try:
             reply = conn.recv()
         except (EOFError, OSError):
