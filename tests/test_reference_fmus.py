@@ -303,3 +303,33 @@ def test_ssp_export_writes_typed_connectors_and_refuses_what_ssp_cannot_hold(tmp
         export_ssp(System([FMUBlock(fmu("2.0", "Feedthrough"), "ft")]), tmp_path / "enum.ssp")
     with pytest.raises(ValueError, match=r"port ss.u is an FMI 3 array of 3 values; SSP 1.0 connectors are scalars"):
         export_ssp(System([FMUBlock(fmu("3.0", "StateSpace"), "ss")]), tmp_path / "array.ssp")
+
+
+def with_flags(tmp_path, path, **flags) -> Path:
+    """A copy of an FMU whose CoSimulation element declares other capability flags."""
+    import re
+    import zipfile
+
+    out = tmp_path / f"{path.stem}_flags.fmu"
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(out, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                xml = data.decode()
+                for key, val in flags.items():
+                    xml = re.sub(rf'\s{key}="[^"]*"', "", xml)
+                    xml = xml.replace("<CoSimulation", f'<CoSimulation {key}="{val}"', 1)
+                data = xml.encode()
+            dst.writestr(item, data)
+    return out
+
+
+def test_capabilities_the_run_would_violate_are_refused_with_the_flag_named(tmp_path):
+    once = with_flags(tmp_path, fmu("2.0", "Dahlquist"), canBeInstantiatedOnlyOncePerProcess="true")
+    with pytest.raises(WiringError, match=r"can be instantiated only once per process .* blocks \['a', 'b'\]"):
+        System([FMUBlock(once, "a"), FMUBlock(once, "b")]).check()
+    res = System([FMUBlock(once, "a")]).run(t_end=1.0, h=0.1)  # one instance is fine
+    np.testing.assert_allclose(res["a.x"][-1], 0.9 ** 10, rtol=1e-12)  # forward Euler inside the FMU
+    fixed = with_flags(tmp_path, fmu("2.0", "Dahlquist"), canHandleVariableCommunicationStepSize="false")
+    with pytest.raises(ValueError, match=r"\['a'\]: their FMUs cannot handle variable communication step sizes"):
+        System([FMUBlock(fixed, "a")]).run(t_end=1.0, h=0.1, discard_retries=2)

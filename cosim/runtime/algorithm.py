@@ -23,6 +23,10 @@ Every copy between blocks is planned once (:func:`plan`): a list of ``(destinati
 slice, source buffer, slice)`` per block and phase, adjacent slices fused, so that a macro
 step is slice copies and block calls only.
 
+A block that asks to end the run (:attr:`Status.TERMINATED`, an FMU's terminate request) ends it
+cleanly: the run stops after that macro step (at ``t_{k+1}`` when the block reached it, else at
+``t_k``), and ``Results.terminated`` names the block, its time and its reason.
+
 Faults: a block that raises, or returns ERROR / FATAL, stops the run with a
 :class:`~cosim.runtime.system.CosimError` naming the block, the time and the status; the rows
 recorded so far are attached to it (and written to ``out`` when given, without ever hiding the
@@ -375,6 +379,12 @@ def run(system, t_end: float, h: float, *, t0: float = 0.0, method: str = "gauss
     groups, alg_loops = system._order()
     if alg_loops and loops == "refuse":
         raise AlgebraicLoopError(alg_loops[0])
+    fixed = [b.name for b in blocks if discard_retries and b.can_rollback
+             and getattr(getattr(b, "_kind", None), "canHandleVariableCommunicationStepSize", True) is False]
+    if fixed:
+        raise ValueError(f"blocks {fixed}: their FMUs cannot handle variable communication step sizes "
+                         "(canHandleVariableCommunicationStepSize = false), which the Discard retry needs; "
+                         "run with discard_retries=0")
     p = plan(system, groups, alg_loops, method=method, discard_retries=discard_retries, record=record)
     opts = _Options(loop_tol, loop_max_iter, discard_retries, {b.name: 0.0 for b in blocks} if profile else None)
     for b, _, _, save in p.steps:

@@ -150,8 +150,21 @@ class System:
             if ps.size == pd.size and _units_clash(ps, pd):
                 problems.append(f"unit mismatch: {src!r} is in {_unit_text(ps.unit)}, "
                                 f"{dst!r} expects {_unit_text(pd.unit)}")
+        problems.extend(self._instantiation_problems())
         if problems:
             raise WiringError(problems)
+
+    def _instantiation_problems(self) -> list[str]:
+        """FMUs that may be instantiated only once per process but are used by several blocks."""
+        users: dict[str, list[str]] = {}
+        for b in self._blocks.values():
+            md = getattr(b, "model_description", None)
+            kind = getattr(b, "_kind", None)
+            if md is not None and getattr(kind, "canBeInstantiatedOnlyOncePerProcess", False):
+                users.setdefault(f"{md.modelName} ({md.guid})", []).append(b.name)
+        return [f"FMU {fmu} can be instantiated only once per process (canBeInstantiatedOnlyOncePerProcess), "
+                f"but blocks {names} all use it; run all but one in an IsolatedBlock"
+                for fmu, names in users.items() if len(names) > 1]
 
     def _port(self, b, p, kind, sig, problems):
         blk = self._blocks.get(b)
