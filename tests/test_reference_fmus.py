@@ -333,3 +333,33 @@ def test_capabilities_the_run_would_violate_are_refused_with_the_flag_named(tmp_
     fixed = with_flags(tmp_path, fmu("2.0", "Dahlquist"), canHandleVariableCommunicationStepSize="false")
     with pytest.raises(ValueError, match=r"\['a'\]: their FMUs cannot handle variable communication step sizes"):
         System([FMUBlock(fixed, "a")]).run(t_end=1.0, h=0.1, discard_retries=2)
+
+
+def as_parameters(tmp_path, path, names) -> Path:
+    """A copy of an FMU in which the named inputs are declared tunable parameters instead."""
+    import re
+    import zipfile
+
+    out = tmp_path / f"{path.stem}_params.fmu"
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(out, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                xml = data.decode()
+                for n in names:
+                    xml = re.sub(rf'(name="{n}"[^>]*?)causality="input"', r'\1causality="parameter" variability="tunable"',
+                                 xml)
+                data = xml.encode()
+            dst.writestr(item, data)
+    return out
+
+
+def test_strings_and_binaries_as_parameters(tmp_path):
+    path = as_parameters(tmp_path, fmu("3.0", "Feedthrough"), ["String_input", "Binary_input"])
+    blk = FMUBlock(path, "ft", parameters={"String_input": "from a parameter", "Binary_input": b"\x01\x02"})
+    assert "String_input" not in blk.in_slices
+    res = System([blk]).run(t_end=0.2, h=0.1)
+    assert res["ft.String_output"].tolist() == ["from a parameter"] * 3
+    assert res["ft.Binary_output"].tolist() == [b"\x01\x02"] * 3
+    with pytest.raises(ValueError, match="parameter 'Binary_input'.* a Binary start value must be bytes, got 3"):
+        FMUBlock(path, parameters={"Binary_input": 3})
