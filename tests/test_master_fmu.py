@@ -148,11 +148,53 @@ def test_blocks_and_systems_close_as_context_managers(fmu_paths):
 
 
 def test_ports_and_parameters_keep_their_fmi_types():
-    """FMI 2 value references are unique per type only: a port may not group a non-Real variable."""
+    """FMI 2 value references are unique per type only: each parameter goes through its own type's setter."""
     path = build_fmu(first_order(), 2, golden=False)
-    with pytest.raises(ValueError, match=r"port 'bad' groups non-Real variables \['solver \(Integer\)'\]"):
+    with pytest.raises(ValueError, match=r"port 'bad' groups variables that are not inputs or outputs "
+                                         r"\['solver \(parameter\)'\]"):
         FMUBlock(path, "A", ports={"bad": ["solver"]})
     blk = FMUBlock(path, "A", parameters={"solver": 2, "a": -1.0})
     assert blk.integer_parameters == {"solver"} and blk.boolean_parameters == frozenset()
     with pytest.raises(ValueError, match="parameter 'solver' is an integer, got 1.5"):
         FMUBlock(path, "A", parameters={"solver": 1.5})
+
+
+def test_an_error_inside_an_iterated_loop_names_the_fmu_that_rejected_the_value(fmu_paths):
+    """The block named is the one whose call failed, not the last block resolved before the loop."""
+    ref = PythonBlock("ref", outfcn=lambda t, x, u, p: [2000.0 * t], outputs=[Port("y", 1, "m")],
+                      feedthrough=False)
+    amp = PythonBlock("amp", outfcn=lambda t, x, u, p: [u[0] + 0.1 * u[1]],
+                      inputs=[Port("r", 1, "m"), Port("fb", 1, "m")], outputs=[Port("y", 1, "m")])
+    motor = FMUBlock(fmu_paths[("gain", 2)], "motor", parameters={"k": 0.5, "c": 0.0})  # u in [-1000, 1000]
+    sys_ = System([ref, amp, motor], [("ref.y", "amp.r"), ("amp.y", "motor.u"), ("motor.y", "amp.fb")])
+    with pytest.raises(CosimError) as e:
+        sys_.run(t_end=1.0, h=0.25, loops="iterate")
+    err = e.value
+    assert err.block == "motor" and err.status == "ERROR", str(err)
+    assert "block 'motor'" in str(err) and "fmi2SetReal" in str(err) and "outside its range" in str(err)
+    # the loop's solution u = 2000 t / (1 - 0.1 * 0.5) first leaves [-1000, 1000] at t = 0.5 s (u = 1052.6)
+    assert err.time == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_model_exchange_discard_of_a_trial_state_is_retried(version):
+    """The pendulum's ME FMU discards trial states beyond |phi| = 3 rad; the true swing stays below (Discard retry).
+
+    From phi = 2.5 rad, omega = 1.5 rad/s gravity turns the pendulum back near 2.7 rad, but RK4's second stage over a
+    1 s step tries phi = 2.5 + 0.5 * 1.5 = 3.25 rad.
+    """
+    from _fmu_helpers import built
+
+    path = built("Pendulum", version)
+    start = {"phi": 2.5, "omega": 1.5}
+    with pytest.raises(CosimError) as e:
+        System([ModelExchangeBlock(path, "p", parameters=start)]).run(t_end=2.0, h=1.0)
+    assert e.value.status == "DISCARD" and e.value.block == "p" and "outside the valid domain" in str(e.value)
+    res = System([ModelExchangeBlock(path, "p", parameters=start)]).run(t_end=2.0, h=1.0, discard_retries=4)
+    # the retry ran the first 1 s step as two RK4 steps of 0.5 s after rolling back: as two sub-steps do
+    halves = System([ModelExchangeBlock(path, "p", parameters=start, substeps=2)]).run(t_end=2.0, h=1.0)
+    np.testing.assert_allclose(res.data[:2], halves.data[:2], rtol=1e-12, atol=1e-12)
+    assert res.summary()["completed"]
+    cvode = System([ModelExchangeBlock(path, "p", parameters=start, integrator="cvode", rtol=1e-10, atol=1e-12)]
+                   ).run(t_end=2.0, h=1.0)  # CVODE retries a discarded trial point itself
+    assert np.all(np.abs(res["p.phi"]) < 3.0) and np.all(np.abs(cvode["p.phi"]) < 3.0)

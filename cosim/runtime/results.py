@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-import csv
-from collections.abc import Sequence
+import re
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from cosim.io import save_figure
+from cosim.io import read_table, save_figure, write_csv
 
-__all__ = ["Results", "tracking_rms", "snr_db"]
+__all__ = ["Results", "tracking_rms"]
+
+_ELEMENT = re.compile(r"^(?P<signal>.+)\[(?P<i>\d+)\]$")
 
 
 def tracking_rms(reference, measured, axis: int = 0) -> np.ndarray:
@@ -32,17 +34,6 @@ def tracking_rms(reference, measured, axis: int = 0) -> np.ndarray:
     return np.sqrt(np.mean((r - m) ** 2, axis=axis))
 
 
-def snr_db(target, estimate) -> np.ndarray:
-    """Signal-to-noise ratio of an estimate per column, Eq. (6) of the 6-PGK paper, in dB.
-
-    The implementation is :func:`cosim.identification.metrics.snr`; ``target`` and ``estimate`` have shape
-    (N,) or (N, m).
-    """
-    from cosim.identification.metrics import snr
-
-    return snr(target, estimate)
-
-
 class Results:
     """Signals recorded by :meth:`cosim.runtime.system.System.run`.
 
@@ -56,7 +47,11 @@ class Results:
         ``(signal name, unit, size)``; a signal of size ``n > 1`` spans ``n`` columns named
         ``"<signal>[i]"``, ``i = 0..n-1``.
     info : dict, optional
-        Run information (``t0``, ``h``, ``n_steps``, ``wall_time_s``, ``block_time_s``, ...).
+        Run information (``t0``, ``h``, ``n_steps``, ``wall_time_s``, ``block_time_s``,
+        ``completed``, and ``terminated`` when a block ended the run: its name, time and reason).
+    objects : (numpy.ndarray, sequence of (str, str, int)), optional
+        Signals whose values a double cannot hold exactly (String, Binary, 64-bit integers): an
+        object array of shape (N, n_object_columns) and its columns, as ``data`` and ``columns``.
 
     Examples
     --------
@@ -68,7 +63,8 @@ class Results:
     ('time', 'a.y', 'b.v[0]', 'b.v[1]')
     """
 
-    def __init__(self, time, data, columns: Sequence[tuple[str, str, int]], info: dict | None = None):
+    def __init__(self, time, data, columns: Sequence[tuple[str, str, int]], info: dict | None = None, *,
+                 objects: tuple | None = None):
         self.time = np.asarray(time, dtype=float)
         self.data = np.asarray(data, dtype=float)
         self.signals = [(str(n), u if isinstance(u, tuple) else str(u), int(s)) for n, u, s in columns]
@@ -79,6 +75,13 @@ class Results:
         self._slices, off = {}, 0
         for n, _, s in self.signals:
             self._slices[n] = (slice(off, off + s), s)
+            off += s
+        obj_data, obj_columns = objects if objects is not None else (np.empty((self.time.size, 0), object), [])
+        self.object_signals = [(str(n), u, int(s)) for n, u, s in obj_columns]
+        self.object_data = np.asarray(obj_data, dtype=object).reshape(self.time.size, -1)
+        self._object_slices, off = {}, 0
+        for n, _, s in self.object_signals:
+            self._object_slices[n] = (slice(off, off + s), s)
             off += s
 
     @property
@@ -94,15 +97,20 @@ class Results:
     def __getitem__(self, name: str) -> np.ndarray:
         if name == "time":
             return self.time
-        try:
-            sl, s = self._slices[name]
-        except KeyError:
-            raise KeyError(f"no recorded signal {name!r}; recorded are {list(self._slices)}") from None
-        col = self.data[:, sl]
+        if name in self._object_slices:
+            sl, s = self._object_slices[name]
+            col = self.object_data[:, sl]
+        else:
+            try:
+                sl, s = self._slices[name]
+            except KeyError:
+                raise KeyError(f"no recorded signal {name!r}; recorded are "
+                               f"{list(self._slices) + list(self._object_slices)}") from None
+            col = self.data[:, sl]
         return col[:, 0] if s == 1 else col
 
     def __contains__(self, name) -> bool:
-        return name == "time" or name in self._slices
+        return name == "time" or name in self._slices or name in self._object_slices
 
     def __len__(self) -> int:
         return self.time.size
@@ -119,66 +127,80 @@ class Results:
 
     # -- files ----------------------------------------------------------------------------------
     def to_csv(self, path, *, every: int = 1) -> Path:
-        """Write ``time [s]`` and every column (header ``name [unit]``) to a CSV file.
+        """Write ``time`` and every column to a CSV file of the toolkit's one dialect (:mod:`cosim.io.tables`).
 
-        ``every`` keeps one row in ``every`` (e.g. 10: a 1 kHz run written at 100 Hz), the last
-        row always included.
+        A header is ``name [unit]`` (element ``i`` of a vector signal: ``name[i] [unit]``). ``every``
+        keeps one row in ``every`` (e.g. 10: a 1 kHz run written at 100 Hz), the last row always
+        included. The file is written atomically. Object-valued signals (String, Binary, 64-bit
+        integers) have no column in this numeric dialect: they are left out with a warning that
+        names them.
         """
-        if not isinstance(every, int) or every < 1:
+        if not isinstance(every, int) or isinstance(every, bool) or every < 1:
             raise ValueError(f"every must be an integer >= 1, got {every!r}")
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        header = ["time [s]"]
+        rows = list(range(0, len(self.time), every))
+        if rows and rows[-1] != len(self.time) - 1:
+            rows.append(len(self.time) - 1)
+        columns, units = {"time": self.time[rows]}, {"time": "s"}
+        j = 0
         for n, u, s in self.signals:
             for i in range(s):
-                base = n if s == 1 else f"{n}[{i}]"
+                name = n if s == 1 else f"{n}[{i}]"
+                columns[name] = self.data[rows, j]
                 ui = u[i] if isinstance(u, tuple) else u
-                header.append(f"{base} [{ui}]" if ui else base)
-        with open(path, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(header)
-            rows = list(range(0, len(self.time), every))
-            if rows and rows[-1] != len(self.time) - 1:
-                rows.append(len(self.time) - 1)
-            for i in rows:
-                w.writerow([repr(float(self.time[i]))] + [repr(float(v)) for v in self.data[i]])
-        return path
+                if ui:
+                    units[name] = ui
+                j += 1
+        if self.object_signals:
+            import warnings
+
+            warnings.warn(f"{str(path)!r}: the CSV dialect is numeric; left out the object-valued signals "
+                          f"{[n for n, _, _ in self.object_signals]}", stacklevel=2)
+        return write_csv(path, columns, units)
 
     @classmethod
     def from_csv(cls, path) -> Results:
-        """Read a file written by :meth:`to_csv`."""
-        with open(path, newline="") as f:
-            rows = list(csv.reader(f))
-        if not rows or not rows[0] or not rows[0][0].startswith("time"):
+        """Read a file written by :meth:`to_csv` (element columns ``name[i]`` become one vector signal)."""
+        columns, units = read_table(path)
+        names = list(columns)
+        if not names or names[0] != "time":
             raise ValueError(f"{str(path)!r} is not a results CSV (first header must be 'time [s]')")
-        header, body = rows[0][1:], np.array(rows[1:], dtype=float).reshape(-1, len(rows[0]))
-        signals = []
-        for h in header:
-            name, unit = (h.rsplit(" [", 1) + [""])[:2]
-            unit = unit[:-1] if unit.endswith("]") else unit
-            base = name.split("[")[0] if name.endswith("]") else name
-            if signals and signals[-1][0] == base and name.endswith("]"):
+        signals, data = [], []
+        for name in names[1:]:
+            unit = "" if units[name] == "-" else units[name]
+            m = _ELEMENT.match(name)
+            base = m.group("signal") if m else name
+            if m and signals and signals[-1][0] == base and int(m.group("i")) == signals[-1][2]:
                 signals[-1][1].append(unit)
                 signals[-1][2] += 1
             else:
                 signals.append([base, [unit], 1])
-        out = []
-        for base, units, size in signals:
-            out.append((base, units[0] if len(set(units)) == 1 else tuple(units), size))
-        return cls(body[:, 0], body[:, 1:], out)
+            data.append(columns[name])
+        out = [(base, units_[0] if len(set(units_)) == 1 else tuple(units_), size) for base, units_, size in signals]
+        body = np.column_stack(data) if data else np.empty((columns["time"].size, 0))
+        return cls(columns["time"], body, out)
 
     # -- summary --------------------------------------------------------------------------------
-    def summary(self, *, tracking: dict | None = None, snr: dict | None = None) -> dict:
+    def summary(self, *, tracking: Mapping[str, tuple[str, str]] | None = None,
+                metrics: Mapping[str, tuple[Callable, str, str]] | None = None) -> dict:
         """Run statistics: steps, simulated and wall time, real-time factor, us per macro step, per block.
 
         Parameters
         ----------
-        tracking : dict, optional
+        tracking : mapping, optional
             ``label -> (reference signal, measured signal)``: adds the tracking RMS error per
             column (unit of the signals) under ``"tracking_rms"``.
-        snr : dict, optional
-            ``label -> (target signal, estimate signal)``: adds the SNR per column, Eq. (6) of
-            the 6-PGK paper (dB), and its mean over the columns (SNR_med) under ``"snr_db"``.
+        metrics : mapping, optional
+            ``label -> (function, target signal, estimate signal)``: adds
+            ``function(target, estimate)`` per column under ``"metrics"``. The caller brings its
+            own measures (e.g. the SNR of Eq. (6) of the 6-PGK paper,
+            :func:`cosim.identification.metrics.snr`), so the runtime depends on none of them.
+
+        Examples
+        --------
+        >>> r = Results(np.array([0.0, 1.0]), np.array([[1.0, 1.5], [2.0, 2.0]]), [("a.y", "", 1), ("b.y", "", 1)])
+        >>> s = r.summary(tracking={"y": ("a.y", "b.y")}, metrics={"max": (lambda a, b: np.max(a - b), "a.y", "b.y")})
+        >>> s["steps"], round(s["tracking_rms"]["y"][0], 4), s["metrics"]["max"]
+        (1, 0.3536, [0.0])
         """
         n = max(len(self) - 1, 0)
         wall = float(self.info.get("wall_time_s", float("nan")))
@@ -194,17 +216,23 @@ class Results:
             "us_per_step": 1e6 * wall / n if n else float("nan"),
             "warnings": self.info.get("warnings", 0),
         }
+        if self.info.get("terminated"):
+            out["terminated"] = dict(self.info["terminated"])
         bt = self.info.get("block_time_s")
         if bt:
             out["us_per_step_by_block"] = {k: 1e6 * v / n if n else float("nan") for k, v in bt.items()}
         if tracking:
             out["tracking_rms"] = {label: np.atleast_1d(tracking_rms(self[r], self[m])).tolist()
                                    for label, (r, m) in tracking.items()}
-        if snr:
-            out["snr_db"] = {}
-            for label, (target, estimate) in snr.items():
-                v = np.atleast_1d(snr_db(self[target], self[estimate]))
-                out["snr_db"][label] = {"per_channel": v.tolist(), "med": float(np.mean(v))}
+        if metrics:
+            out["metrics"] = {}
+            for label, spec in metrics.items():
+                if not (isinstance(spec, tuple) and len(spec) == 3 and callable(spec[0])):
+                    raise ValueError(f"metrics[{label!r}] must be (function, target signal, estimate signal), "
+                                     f"got {spec!r}")
+                fn, target, estimate = spec
+                out["metrics"][label] = np.atleast_1d(np.asarray(fn(self[target], self[estimate]),
+                                                                 dtype=float)).tolist()
         return out
 
     # -- plots ----------------------------------------------------------------------------------
@@ -251,6 +279,12 @@ class Results:
         save_figure(fig, path, dpi=110)
         return path
 
+    @property
+    def terminated(self) -> dict | None:
+        """``{"block", "time", "reason"}`` when a block ended the run before ``t_end`` (a terminate request), else None."""
+        return self.info.get("terminated")
+
     def __repr__(self):
-        return f"Results({len(self)} rows, signals={[n for n, _, _ in self.signals]})"
+        names = [n for n, _, _ in self.signals] + [n for n, _, _ in self.object_signals]
+        return f"Results({len(self)} rows, signals={names})"
 

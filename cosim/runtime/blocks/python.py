@@ -7,6 +7,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from cosim.runtime.blocks.base import Block, Status, StepDiscarded
+from cosim.runtime.integrators import rk4
 
 __all__ = ["PythonBlock"]
 
@@ -20,7 +21,9 @@ class PythonBlock(Block):
         Block name.
     outfcn : callable
         ``outfcn(t, x, u, params) -> y``: outputs (flat, in output port order) from time (s),
-        state ``x`` and flat inputs ``u`` (input port order).
+        state ``x`` and flat inputs ``u`` (input port order). With ports of type String, Binary,
+        Int64 or UInt64, ``u`` and ``y`` are sequences of Python values (str, bytes, int, float)
+        in port order.
     updfcn : callable, optional
         ``updfcn(t, x, u, params)``: the state derivative ``dx/dt`` (``kind="continuous"``,
         integrated by RK4 with ``substeps`` stages per block step) or the next state
@@ -38,6 +41,20 @@ class PythonBlock(Block):
         Declared direct feedthrough (see :class:`Block`); default ``True``.
     rate : int
         Multiple of the base step.
+
+    Examples
+    --------
+    A first-order lag ``x' = (u - x) / tau`` driven by a unit step, integrated by RK4:
+
+    >>> import numpy as np
+    >>> from cosim.runtime.system import System
+    >>> lag = PythonBlock("lag", updfcn=lambda t, x, u, p: (u - x) / p["tau"], outfcn=lambda t, x, u, p: x,
+    ...                   inputs=["u"], outputs=["y"], x0=[0.0], params={"tau": 0.5}, substeps=10,
+    ...                   feedthrough=False)
+    >>> step = PythonBlock("step", outfcn=lambda t, x, u, p: [1.0], outputs=["y"], feedthrough=False)
+    >>> res = System([step, lag], [("step.y", "lag.u")]).run(t_end=1.0, h=0.1)
+    >>> bool(abs(res["lag.y"][-1] - (1.0 - np.exp(-2.0))) < 1e-8)
+    True
     """
 
     can_rollback = True
@@ -63,40 +80,47 @@ class PythonBlock(Block):
         self.kind, self.substeps = kind, substeps
         self.x = self.x0.copy()
         self._saved = self.x0.copy()
+        self._objects = bool(self.u_obj.size or self.y_obj.size)
+
+    def _inputs(self):
+        """``u`` for the functions: the numeric inputs, or with String / Binary / 64-bit ports every input in port
+        order (an object array)."""
+        if not self._objects:
+            return self.u
+        return np.concatenate([self.in_buffer(p.name)[self.in_slices[p.name]] for p in self.inputs]).astype(object) \
+            if self.inputs else np.empty(0, dtype=object)
 
     def _out(self, t):
-        y = self.outfcn(t, self.x, self.u, self.params)
-        self.y[:] = y
+        if not self._objects:
+            self.y[:] = self.outfcn(t, self.x, self.u, self.params)
+            return
+        values = list(self.outfcn(t, self.x, self._inputs(), self.params))
+        i = 0
+        for p in self.outputs:
+            self.out_buffer(p.name)[self.out_slices[p.name]] = values[i:i + p.size]
+            i += p.size
 
     def setup(self, t0, h, n_steps):
         self.x = self.x0.copy()
         self._reset_inputs()
-        y = np.asarray(self.outfcn(t0, self.x, self.u, self.params), dtype=float).ravel()
-        if y.shape != (self.n_y,):
-            raise ValueError(f"block {self.name!r}: outfcn returned {y.shape[0]} values, "
-                             f"expected {self.n_y} (outputs {[p.name for p in self.outputs]})")
-        self.y[:] = y
+        y = self.outfcn(t0, self.x, self._inputs(), self.params)
+        n = len(y) if self._objects else np.asarray(y, dtype=float).size
+        if n != self.n_y + self.y_obj.size:
+            raise ValueError(f"block {self.name!r}: outfcn returned {n} values, "
+                             f"expected {self.n_y + self.y_obj.size} (outputs {[p.name for p in self.outputs]})")
+        self._out(t0)
 
     def evaluate(self, t):
         self._out(t)
 
     def step(self, t, h):
         if self.updfcn is not None:
-            f, u, p = self.updfcn, self.u, self.params
+            f, u, p = self.updfcn, self._inputs(), self.params
             try:
                 if self.kind == "discrete":
                     x = np.asarray(f(t, self.x, u, p), dtype=float)
                 else:
-                    x = self.x
-                    n = self.substeps
-                    dt = h / n
-                    for j in range(n):
-                        tj = t + j * dt
-                        k1 = f(tj, x, u, p)
-                        k2 = f(tj + 0.5 * dt, x + 0.5 * dt * k1, u, p)
-                        k3 = f(tj + 0.5 * dt, x + 0.5 * dt * k2, u, p)
-                        k4 = f(tj + dt, x + dt * k3, u, p)
-                        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                    x = rk4(lambda tj, xj: f(tj, xj, u, p), t, self.x, h, self.substeps)
             except StepDiscarded:
                 return Status.DISCARD
             if x.shape != self.x.shape:
