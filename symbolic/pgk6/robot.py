@@ -1,4 +1,4 @@
-"""The 6-PGK parallel robot: the Python face of its kinematics and Lagrange dynamics.
+"""The 6-PGK parallel robot: the Python face of its kinematics and dynamics.
 
 >>> from symbolic.pgk6 import Robot
 >>> robot = Robot.default()
@@ -25,7 +25,7 @@ from symbolic.conventions import POSE_NAMES
 from symbolic.errors import ConvergenceError, WorkspaceError
 from symbolic.evaluation import default_backend
 from symbolic.pgk6.kinematics import characteristic_length, kinematics_functions
-from symbolic.pgk6.dynamics import dynamics_functions
+from symbolic.pgk6.lagrange import lagrange_functions as dynamics_functions
 from symbolic.pgk6.parameters import RobotParameters, load_parameters
 
 __all__ = ["Robot"]
@@ -47,6 +47,9 @@ class Robot:
     evaluator : callable, optional
         The evaluator backend (:mod:`symbolic.evaluation`): ``None`` for the default (generated C),
         :func:`symbolic.evaluation.interpreted` for CasADi's interpreter.
+    dynamics : callable, optional
+        ``dynamics(params) -> dict`` of the named dynamics Functions; ``None`` for the
+        Lagrange model :func:`symbolic.pgk6.lagrange.lagrange_functions`.
 
     Notes
     -----
@@ -54,9 +57,10 @@ class Robot:
     be changed per call (keyword arguments) without rebuilding; they default to ``params``.
     """
 
-    def __init__(self, params: RobotParameters, *, evaluator=None):
+    def __init__(self, params: RobotParameters, *, evaluator=None, dynamics=None):
         self.params = params
         self.evaluator = evaluator
+        self.dynamics = dynamics
         self._functions: dict[str, ca.Function] | None = None
         self._evaluators: dict | None = None
         self._default_dyn: list[np.ndarray] | None = None
@@ -79,7 +83,8 @@ class Robot:
     def functions(self) -> dict[str, ca.Function]:
         """The named casadi Functions (SX): kinematics and dynamics, see the module docs."""
         if self._functions is None:
-            self._functions = {**kinematics_functions(self.params), **dynamics_functions(self.params)}
+            build = dynamics_functions if self.dynamics is None else self.dynamics
+            self._functions = {**kinematics_functions(self.params), **build(self.params)}
         return self._functions
 
     @property

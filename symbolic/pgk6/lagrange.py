@@ -1,4 +1,9 @@
-"""6-PGK dynamics by the Lagrange method of eq. (3), and the motor forces of eq. (4), as casadi Functions.
+"""6-PGK dynamics by the Lagrange method of eq. (3), the independent reference of the generated Newton-Euler model.
+
+The Functions have the names, inputs and outputs of :func:`symbolic.pgk6.dynamics.dynamics_functions`,
+so ``Robot(params, dynamics=lagrange_functions)`` evaluates this derivation instead; the tests check
+the two against each other and both against the physical laws. Built with ``cse=False`` it is also
+the naive baseline of ``benchmarks/bench_pgk6.py``.
 
 The generalized coordinates are the platform pose ``q_p`` (see :mod:`symbolic.conventions`), so the
 closed kinematic chains are satisfied by construction: every slider position is ``q_i(q_p)`` from
@@ -33,7 +38,7 @@ from symbolic.conventions import N_LEGS, angular_velocity_map, rotation_matrix
 from symbolic.pgk6.kinematics import in_out_coefficients, platform_points_in_base
 from symbolic.pgk6.parameters import RobotParameters
 
-__all__ = ["dynamics_functions"]
+__all__ = ["lagrange_functions"]
 
 
 def _energies(pose, vel, payload_mass, params: RobotParameters):
@@ -119,8 +124,16 @@ def _solve_lu(A, b):
     return ca.vertcat(*x)
 
 
-def dynamics_functions(params: RobotParameters) -> dict[str, ca.Function]:
-    """Named dynamics Functions of one robot.
+def lagrange_functions(params: RobotParameters, *, cse: bool = True) -> dict[str, ca.Function]:
+    """Named dynamics Functions of one robot, derived by the Euler-Lagrange equations.
+
+    Parameters
+    ----------
+    params : RobotParameters
+        The robot.
+    cse : bool
+        Build the Functions with CasADi's common subexpression elimination (``False``: the expression
+        graphs exactly as the symbolic differentiation leaves them, the naive baseline).
 
     Returns
     -------
@@ -153,7 +166,7 @@ def dynamics_functions(params: RobotParameters) -> dict[str, ca.Function]:
     Qm_expr = _solve_lu(J_inv.T, Q_gen) + friction
     acc_expr = _solve_spd(M_task, ca.mtimes(J_inv.T, Qm - friction) - Q_bias)
 
-    opts = {"cse": True}
+    opts = {"cse": cse}
     return {
         "mass_matrix": ca.Function("mass_matrix", [pose, mp], [M_task], ["pose", "payload_mass"], ["M"], opts),
         "energy": ca.Function(
