@@ -25,7 +25,7 @@ from symbolic.conventions import POSE_NAMES
 from symbolic.errors import ConvergenceError, WorkspaceError
 from symbolic.evaluation import default_backend
 from symbolic.pgk6.kinematics import characteristic_length, kinematics_functions
-from symbolic.pgk6.lagrange import lagrange_functions as dynamics_functions
+from symbolic.pgk6.dynamics import dynamics_functions
 from symbolic.pgk6.parameters import RobotParameters, load_parameters
 
 __all__ = ["Robot"]
@@ -48,8 +48,9 @@ class Robot:
         The evaluator backend (:mod:`symbolic.evaluation`): ``None`` for the default (generated C),
         :func:`symbolic.evaluation.interpreted` for CasADi's interpreter.
     dynamics : callable, optional
-        ``dynamics(params) -> dict`` of the named dynamics Functions; ``None`` for the
-        Lagrange model :func:`symbolic.pgk6.lagrange.lagrange_functions`.
+        ``dynamics(params) -> dict`` of the named dynamics Functions: ``None`` for the generated
+        Newton-Euler model (:func:`symbolic.pgk6.dynamics.dynamics_functions`),
+        :func:`symbolic.pgk6.lagrange.lagrange_functions` for the Lagrange reference.
 
     Notes
     -----
