@@ -1,7 +1,14 @@
 """Dynamics by physical laws: power balance, energy conservation, an independent Newton-Euler
-model, forward(inverse) = identity, and the three-fold symmetry of PGK-A."""
+model, forward(inverse) = identity, and the three-fold symmetry of PGK-A.
+
+Every law is checked for both formulations: the generated Newton-Euler model
+(:mod:`symbolic.pgk6.dynamics`, the default of ``Robot``) and the Lagrange reference
+(:mod:`symbolic.pgk6.lagrange`).
+"""
 
 from __future__ import annotations
+
+import functools
 
 import casadi as ca
 import numpy as np
@@ -10,7 +17,28 @@ from scipy.integrate import solve_ivp
 
 from conftest import random_states
 from symbolic.conventions import angular_velocity_map, rotation_matrix
-from symbolic.pgk6 import Robot
+from symbolic.pgk6 import Robot, load_parameters
+from symbolic.pgk6.lagrange import lagrange_functions
+
+_BUILDERS = {"newton-euler": None, "lagrange": lagrange_functions}
+
+
+@functools.lru_cache(maxsize=None)
+def model(formulation: str, **changes) -> Robot:
+    """PGK-A (with ``changes``, values as tuples) in one formulation, built once per test process."""
+    params = load_parameters()
+    if changes:
+        params = params.with_changes(**changes)
+    return Robot(params, dynamics=_BUILDERS[formulation])
+
+
+@pytest.fixture(params=sorted(_BUILDERS))
+def formulation(request) -> str:
+    return request.param
+
+
+_COM_OFFSET = dict(platform_com=(0.02, -0.01, 0.03),
+                   platform_inertia=((0.07, 0.004, 0.0), (0.004, 0.05, 0.002), (0.0, 0.002, 0.11)))
 
 _a = ca.SX.sym("a", 3)
 _R_f = ca.Function("R", [_a], [rotation_matrix(_a[0], _a[1], _a[2])])
@@ -37,10 +65,12 @@ def _dEdt(robot, pose, vel, acc, h=1e-4, **kw):
     return (E(h) - E(-h)) / (2 * h), abs(E(0.0))
 
 
-@pytest.mark.parametrize("rod_mass", [0.0, 0.3])
-def test_power_balance(robot, rod_mass):
+@pytest.mark.parametrize("changes", [{}, {"rod_masses": (0.3,) * 6},
+                                     {"rod_masses": (0.1, 0.4, 0.2, 0.3, 0.0, 0.25), **_COM_OFFSET}],
+                         ids=["paper", "rods", "rods+com"])
+def test_power_balance(formulation, changes):
     """sum Q_mi q_dot_i = d/dt (T + V) for frictionless motion (relative error <= 1e-6)."""
-    r = robot if rod_mass == 0.0 else Robot(robot.params.with_changes(rod_masses=[rod_mass] * 6))
+    r = model(formulation, **changes)
     pose, vel, acc = random_states(r, 8, seed=10)
     for k in range(8):
         Qm = r.inverse_dynamics(pose[k], vel[k], acc[k])
@@ -50,7 +80,8 @@ def test_power_balance(robot, rod_mass):
         assert abs(power - dE) <= 1e-6 * max(abs(dE), abs(Qm) @ abs(q_dot)), (k, power, dE)
 
 
-def test_power_balance_with_friction(robot):
+def test_power_balance_with_friction(formulation):
+    robot = model(formulation)
     visc = np.array([5.0, 4.0, 3.0, 6.0, 2.0, 1.0])
     coul = np.array([1.0, 2.0, 0.5, 1.5, 0.0, 3.0])
     pose, vel, acc = random_states(robot, 4, seed=11)
@@ -62,16 +93,19 @@ def test_power_balance_with_friction(robot):
         assert abs(Qm @ q_dot - dE - dissipated) <= 1e-6 * abs(Qm) @ abs(q_dot)
 
 
-def test_rod_mass_matters_about_ten_percent(robot):
+def test_rod_mass_matters_about_ten_percent(formulation):
     """The extension the paper neglects: 0.3 kg rods change PGK-A's motor forces by roughly 10 %."""
-    heavy = Robot(robot.params.with_changes(rod_masses=[0.3] * 6))
+    robot, heavy = model(formulation), model(formulation, rod_masses=(0.3,) * 6)
     pose, vel, acc = random_states(robot, 20, seed=12)
     rel = np.linalg.norm(heavy.inverse_dynamics(pose, vel, acc) - robot.inverse_dynamics(pose, vel, acc), axis=1) \
         / np.linalg.norm(robot.inverse_dynamics(pose, vel, acc), axis=1)
     assert 0.03 < np.median(rel) < 0.3
 
 
-def test_forward_inverts_inverse(robot):
+@pytest.mark.parametrize("changes", [{}, {"rod_masses": (0.1, 0.4, 0.2, 0.3, 0.0, 0.25), **_COM_OFFSET}],
+                         ids=["paper", "rods+com"])
+def test_forward_inverts_inverse(formulation, changes):
+    robot = model(formulation, **changes)
     pose, vel, acc = random_states(robot, 200, seed=13)
     visc, coul = np.full(6, 3.0), np.full(6, 0.7)
     for kw in ({}, {"payload_mass": 3.5, "viscous": visc, "coulomb": coul}):
@@ -79,7 +113,10 @@ def test_forward_inverts_inverse(robot):
         np.testing.assert_allclose(robot.forward_dynamics(pose, vel, Qm, **kw), acc, rtol=0, atol=1e-9 * np.abs(acc).max())
 
 
-def test_mass_matrix_is_kinetic_energy_hessian(robot):
+@pytest.mark.parametrize("changes", [{}, {"rod_masses": (0.1, 0.4, 0.2, 0.3, 0.0, 0.25), **_COM_OFFSET}],
+                         ids=["paper", "rods+com"])
+def test_mass_matrix_is_kinetic_energy_hessian(formulation, changes):
+    robot = model(formulation, **changes)
     pose, vel, _ = random_states(robot, 10, seed=14)
     M = robot.mass_matrix(pose)
     T, _ = robot.energy(pose, vel)
@@ -127,24 +164,25 @@ def _newton_euler(robot, pose, vel, acc, h=1e-4):
     return p.slider_masses * (q_ddot + p.gravity * p.rail_directions[:, 2]) + f * np.einsum("ij,ij->i", w_rod, p.rail_directions)
 
 
-def test_matches_independent_newton_euler(robot):
+def test_matches_independent_newton_euler(formulation):
+    robot = model(formulation)
     pose, vel, acc = random_states(robot, 6, seed=15)
     for k in range(6):
         np.testing.assert_allclose(robot.inverse_dynamics(pose[k], vel[k], acc[k]),
                                    _newton_euler(robot, pose[k], vel[k], acc[k]), rtol=2e-5)
 
 
-def test_newton_euler_with_com_offset(robot):
-    offset = Robot(robot.params.with_changes(platform_com=[0.02, -0.01, 0.03],
-                                             platform_inertia=[[0.07, 0.004, 0.0], [0.004, 0.05, 0.002], [0.0, 0.002, 0.11]]))
+def test_newton_euler_with_com_offset(formulation):
+    robot, offset = model(formulation), model(formulation, **_COM_OFFSET)
     pose, vel, acc = random_states(robot, 3, seed=16)
     for k in range(3):
         np.testing.assert_allclose(offset.inverse_dynamics(pose[k], vel[k], acc[k]),
                                    _newton_euler(offset, pose[k], vel[k], acc[k]), rtol=2e-5)
 
 
-def test_energy_conserved_when_held_by_springs(robot):
+def test_energy_conserved_when_held_by_springs(formulation):
     """Unforced, frictionless motion held by actuator springs Q_m = -k (q - q_home): T + V + V_spring stays constant."""
+    robot = model(formulation)
     k_s = 4000.0
     q0 = robot.ik(robot.params.home_pose) - 0.004  # springs pre-loaded against gravity, roughly
     x0 = np.concatenate([robot.params.home_pose + [0.01, -0.005, 0.004, 0.05, -0.03, 0.02], [0.05, 0.0, -0.03, 0.2, 0.1, -0.1]])
@@ -182,7 +220,8 @@ def _rotated_state(pose, vel, acc, S):
             np.concatenate([S @ acc[:3], acc_n]))
 
 
-def test_threefold_symmetry_permutes_motor_forces(robot):
+def test_threefold_symmetry_permutes_motor_forces(formulation):
+    robot = model(formulation)
     c, s = np.cos(2 * np.pi / 3), np.sin(2 * np.pi / 3)
     S = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     pose, vel, acc = random_states(robot, 5, seed=17)
@@ -194,8 +233,9 @@ def test_threefold_symmetry_permutes_motor_forces(robot):
         assert not np.allclose(Qm_rot, Qm, rtol=1e-3)  # the test is not trivially satisfied
 
 
-def test_static_gravity_balance(robot):
+def test_static_gravity_balance(formulation):
     """At rest, virtual work: J_inv^T Q_m = dV/dq_p (central differences of V)."""
+    robot = model(formulation)
     pose, _, _ = random_states(robot, 3, seed=18)
     h = 1e-6
     for x in pose:
@@ -205,7 +245,8 @@ def test_static_gravity_balance(robot):
         np.testing.assert_allclose(robot.jacobian_inverse(x).T @ Qm, grad_V, rtol=1e-7, atol=1e-7)
 
 
-def test_payload_mass_changes_only_translational_mass(robot):
+def test_payload_mass_changes_only_translational_mass(formulation):
+    robot = model(formulation)
     pose, vel, acc = random_states(robot, 3, seed=19)
     d = robot.inverse_dynamics(pose, vel, acc, payload_mass=3.0) - robot.inverse_dynamics(pose, vel, acc, payload_mass=2.0)
     # one extra kg at the COM (origin): d = J^T [ (a + g e_z) ; 0 ] per sample
