@@ -164,7 +164,11 @@ def _W_times(geo: _Geometry, y):
 
 
 def _twist_mass_matrix(geo: _Geometry, total_mass):
-    """The 6x6 mass matrix ``M_X`` of the kinetic energy in the twist ``(r_dot, omega)`` (closed form)."""
+    """The 6x6 mass matrix ``M_X`` of the kinetic energy in the twist ``(r_dot, omega)`` (closed form).
+
+    The leg terms ``sum_i mu_i k_i k_i^T = W diag(mu_i / sigma_i^2) W^T`` are summed entry by entry
+    on the lower triangle and mirrored, so each of the 21 distinct entries costs six products.
+    """
     p = geo.params
     R = geo.R
     Rc = ca.mtimes(R, ca.DM(p.platform_com))
@@ -172,14 +176,22 @@ def _twist_mass_matrix(geo: _Geometry, total_mass):
     I_G = ca.mtimes([R, ca.DM(p.platform_inertia), R.T])
     M = ca.blockcat([[total_mass * ca.DM.eye(3), -total_mass * S],
                      [total_mass * S, I_G - total_mass * ca.mtimes(S, S)]])
+    h = []
     for i in range(N_LEGS):
-        k = geo.W_cols[i] * geo.inv_sigma[i]
+        mu = float(p.slider_masses[i]) + float(p.rod_masses[i]) / 3.0
+        h.append(geo.W_cols[i] * ((mu * geo.inv_sigma[i]) * geo.inv_sigma[i]))
+    legs = ca.SX(6, 6)
+    for a in range(6):
+        for b in range(a + 1):
+            legs[a, b] = sum(h[i][a] * geo.W_cols[i][b] for i in range(N_LEGS))
+            legs[b, a] = legs[a, b]
+    M += legs
+    for i in range(N_LEGS):
         m_r = float(p.rod_masses[i])
-        M += (float(p.slider_masses[i]) + m_r / 3.0) * ca.mtimes(k, k.T)
         if m_r > 0.0:
             u, a = geo.u[i], geo.a[i]
-            gi = ca.vertcat(u, ca.cross(a, u))
-            kg = ca.mtimes(k, gi.T)
+            k = geo.W_cols[i] * geo.inv_sigma[i]
+            kg = ca.mtimes(k, ca.vertcat(u, ca.cross(a, u)).T)
             A = skew(a)
             M += m_r / 6.0 * (kg + kg.T) + m_r / 3.0 * ca.blockcat([[ca.DM.eye(3), -A], [A, -ca.mtimes(A, A)]])
     return M
