@@ -1,24 +1,48 @@
-"""Benchmark: 6-PGK inverse dynamics per evaluation, four ways, measured in one run.
+"""Benchmark: 6-PGK inverse and forward dynamics, Newton-Euler against Lagrange, measured in one run.
 
-    python benchmarks/bench_pgk6.py [--n 20000] [--repeat 7]
+    python benchmarks/bench_pgk6.py [--n 200000] [--loop 20000] [--repeat 7]
 
-Rows: the generated C in batch (``Robot.inverse_dynamics`` on (N, 6) arrays), the single-sample
-Python call, CasADi's interpreted Function (one call per sample, and ``Function.map`` over N),
-and a plain vectorised numpy Newton-Euler implementation (the baseline of the ratios). Prints
-medians over ``--repeat`` runs, the ratio to the numpy baseline, the agreement with it, and the
-peak memory.
+The baseline of every ratio is a *naive* CasADi SX Lagrange model of the same robot: the Lagrange
+derivation of :func:`symbolic.pgk6.lagrange.lagrange_functions` built with ``cse=False``, generated
+as C and timed in a C loop in the same run. Tables:
+
+1. operation counts (``n_instructions`` / ``n_nodes``) of each formulation;
+2. µs per evaluation in a C loop: each Function's generated C and batch driver
+   (:func:`fmus.codegen.generate_c`) plus a small C timing loop, compiled into one library by
+   :func:`fmus.codegen.compile_shared` with the project's flags, and, for information, with
+   ``-O3 -march=native`` and ``-O3 -march=native -fno-semantic-interposition`` appended. Each
+   timing is one C loop over ``--loop`` distinct samples; the formulations take turns, ``--repeat``
+   rounds, and the table gives the median. Build products go to the cache
+   (``$PGK_COSIM_CACHE``/bench). For information, a textbook Lagrange form (``M q_ddot + C + G``
+   with ``ca.jacobian``, no CSE) is timed beside the baseline;
+3. µs per evaluation through :class:`symbolic.pgk6.Robot` on ``(N, 6)`` arrays (the Robot's own
+   compiled build, project flags), the single-sample Python call, CasADi's interpreter and a
+   vectorised numpy Newton-Euler, each against the baseline's C loop with the project flags;
+4. the agreement of Newton-Euler with Lagrange and numpy over the batch, and the targets of issue
+   #11: batch inverse dynamics <= 0.25x the naive Lagrange; one forward-dynamics evaluation <= 0.5 µs.
 """
 
 from __future__ import annotations
 
 import argparse
-import resource
+import ctypes
+import hashlib
+import os
+import tempfile
 import time
-import tracemalloc
+from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
+from fmus.codegen import cache_dir, c_compiler, compile_shared, generate_c
 from symbolic.pgk6 import Robot
+from symbolic.pgk6.dynamics import dynamics_functions
+from symbolic.pgk6.lagrange import energies, lagrange_functions
+
+_FLAG_SETS = {"project flags": (), "-O3 -march=native": ("-O3", "-march=native"),
+              "-O3 -march=native -fno-semantic-interposition": ("-O3", "-march=native", "-fno-semantic-interposition")}
+_BASELINE = "naive Lagrange (no CSE): baseline"
 
 
 def _rot(angles):
@@ -39,7 +63,6 @@ def _rot(angles):
 
 def numpy_inverse_dynamics(p, pose, vel, acc):
     """Vectorised Newton-Euler inverse dynamics (massless rods, COM at the origin offset allowed)."""
-    n = pose.shape[0]
     psi, th = pose[:, 3], pose[:, 5]
     dpsi, dphi, dth = vel[:, 3], vel[:, 4], vel[:, 5]
     c, s = np.cos, np.sin
@@ -73,7 +96,6 @@ def numpy_inverse_dynamics(p, pose, vel, acc):
     unit = w / p.rod_lengths[:, None]
     A = np.concatenate([unit.transpose(0, 2, 1), np.cross(rho - com[:, None, :], unit).transpose(0, 2, 1)], axis=1)
     f = np.linalg.solve(A, np.concatenate([force, torque], axis=1)[..., None])[..., 0]
-    del n
     return p.slider_masses * (q_ddot + p.gravity * p.rail_directions[:, 2]) + f * np.einsum(
         "nki,ki->nk", unit, p.rail_directions)
 
@@ -87,53 +109,199 @@ def _median_time(fn, repeat):
     return float(np.median(ts))
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=20000, help="samples per batch")
-    ap.add_argument("--repeat", type=int, default=7)
-    args = ap.parse_args(argv)
+_TIMER_C = """
+/* ---- C timing loop (benchmarks/bench_pgk6.py) ---- */
+#include <time.h>
+double bench_time_{name}(long n, const casadi_real** args, const long* strides, casadi_real** res) {{
+  struct timespec t0, t1;
+  clock_gettime(CLOCK_MONOTONIC, &t0);
+  {name}_batch(n, args, strides, res);
+  clock_gettime(CLOCK_MONOTONIC, &t1);
+  return (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
+}}
+"""
 
-    robot = Robot.default()
-    rng = np.random.default_rng(0)
-    n = args.n
+
+class _CLoop:
+    """Functions compiled into one library with a C timing loop each (seconds per evaluation)."""
+
+    def __init__(self, functions: dict[str, ca.Function], label: str, extra_flags=()):
+        folder = cache_dir() / "bench"
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            source = generate_c(list(functions.values()), label, Path(tmp)).read_text()
+        source += "".join(_TIMER_C.format(name=f.name()) for f in functions.values())
+        key = hashlib.sha256((source + c_compiler() + " ".join(extra_flags) + ca.__version__).encode()).hexdigest()[:16]
+        lib = folder / f"{label}-{key}.so"
+        if not lib.is_file():
+            src = folder / f"{label}-{key}.c"
+            src.write_text(source)
+            part = folder / f".{label}-{key}.{os.getpid()}.so"
+            compile_shared([src], part, extra_flags=extra_flags)
+            os.replace(part, lib)
+        self.library = ctypes.CDLL(str(lib))
+        self.functions = functions
+        self._bound: dict = {}
+
+    def bind(self, name: str, inputs):
+        """A zero-argument call timing one C loop of ``name`` over the samples of ``inputs``."""
+        f = self.functions[name]
+        n = inputs[0].shape[0]
+        arrays = [np.ascontiguousarray(x, dtype=np.float64) for x in inputs]
+        outs = [np.empty((n, f.nnz_out(j))) for j in range(f.n_out())]
+        args = (ctypes.c_void_p * len(arrays))(*[a.ctypes.data for a in arrays])
+        strides = (ctypes.c_long * len(arrays))(*[0 if a.ndim == 1 else a.shape[1] for a in arrays])
+        res = (ctypes.c_void_p * len(outs))(*[o.ctypes.data for o in outs])
+        entry = getattr(self.library, f"bench_time_{f.name()}")
+        entry.restype = ctypes.c_double
+
+        def run() -> float:
+            return entry(ctypes.c_long(n), args, strides, res) / n
+
+        run.buffers = (arrays, outs, args, strides, res)
+        run()  # warm-up: first touch of the output pages, instruction cache
+        return run
+
+
+def textbook_lagrange(params) -> dict[str, ca.Function]:
+    """Inverse dynamics in the textbook Lagrange form ``M(q_p) q_p_ddot + C(q_p, q_p_dot) + G(q_p)``
+    (mass matrix, ``ca.jacobian`` of the momentum, gradients), no CSE: for information."""
+    pose, vel, acc = ca.SX.sym("pose", 6), ca.SX.sym("vel", 6), ca.SX.sym("acc", 6)
+    mp, visc, coul = ca.SX.sym("payload_mass"), ca.SX.sym("viscous", 6), ca.SX.sym("coulomb", 6)
+    T, V, q, q_dot = energies(pose, vel, mp, params)
+    M = ca.hessian(T, vel)[0]
+    C = ca.mtimes(ca.jacobian(ca.gradient(T, vel), pose), vel) - ca.gradient(T, pose)
+    Q = ca.mtimes(M, acc) + C + ca.gradient(V, pose)
+    Qm = ca.solve(ca.jacobian(q, pose).T, Q) + visc * q_dot + coul * ca.tanh(q_dot / params.smoothing_velocity)
+    return {"inverse_dynamics": ca.Function("inverse_dynamics", [pose, vel, acc, mp, visc, coul], [Qm],
+                                            ["pose", "vel", "acc", "payload_mass", "viscous", "coulomb"], ["Qm"],
+                                            {"cse": False})}
+
+
+def _states(robot, n, seed=0):
+    rng = np.random.default_rng(seed)
     box = np.array([0.04, 0.04, 0.03, 0.12, 0.08, 0.08])
     pose = robot.params.home_pose + rng.uniform(-1, 1, (n, 6)) * box
     vel = rng.uniform(-0.3, 0.3, (n, 6))
     acc = rng.uniform(-3, 3, (n, 6))
-    robot.inverse_dynamics(pose[:2], vel[:2], acc[:2])  # compile / load outside the timing
+    return pose, vel, acc
 
+
+def _print_table(title, header, rows):
+    print(f"\n{title}")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|")
+    for r in rows:
+        print("| " + " | ".join(str(x) for x in r) + " |")
+
+
+def _us(t) -> str:
+    return "" if t is None else f"{t * 1e6:.3f}"
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=200000, help="samples per Robot batch")
+    ap.add_argument("--loop", type=int, default=20000, help="distinct samples per C loop")
+    ap.add_argument("--repeat", type=int, default=7, help="rounds (C loops) and repeats (Python) per median")
+    args = ap.parse_args(argv)
+
+    robot = Robot.default()
+    params = robot.params
+    builds = {
+        _BASELINE: lagrange_functions(params, cse=False),
+        "textbook Lagrange (no CSE), information": textbook_lagrange(params),
+        "Lagrange (CSE), the previous model": lagrange_functions(params),
+        "Newton-Euler (generated model)": dynamics_functions(params),
+    }
+    newton_euler = "Newton-Euler (generated model)"
+    _print_table(
+        f"Operation counts, robot {params.name!r} (n_instructions / n_nodes)",
+        ["formulation", "inverse_dynamics", "forward_dynamics"],
+        [[label] + [f"{fns[k].n_instructions()} / {fns[k].n_nodes()}" if k in fns else ""
+                    for k in ("inverse_dynamics", "forward_dynamics")] for label, fns in builds.items()],
+    )
+
+    m = args.loop
+    pose, vel, acc = _states(robot, m, seed=1)
+    mp, zero6, coul = np.array([params.payload_mass]), np.zeros(6), np.full(6, 0.7)
+    Qm = robot.inverse_dynamics(pose, vel, acc)
+    cases = {"inverse": ("inverse_dynamics", (pose, vel, acc, mp, zero6, zero6)),
+             "forward": ("forward_dynamics", (pose, vel, Qm, mp, zero6, zero6)),
+             "forward, coulomb > 0": ("forward_dynamics", (pose, vel, Qm, mp, zero6, coul))}
+    c_times: dict = {}
+    for flags_label, flags in _FLAG_SETS.items():
+        runs = {}
+        for label, fns in builds.items():
+            tag = hashlib.sha256(label.encode()).hexdigest()[:6]
+            loop = _CLoop(fns, f"bench_pgk6_{tag}", flags)
+            for case, (name, inputs) in cases.items():
+                if name in fns:
+                    runs[label, case] = loop.bind(name, inputs)
+        samples: dict = {key: [] for key in runs}
+        for _ in range(args.repeat):      # formulations take turns, so load changes hit them alike
+            for key, run in runs.items():
+                samples[key].append(run())
+        for (label, case), ts in samples.items():
+            c_times[flags_label, label, case] = float(np.median(ts))
     rows = []
-    t_np = _median_time(lambda: numpy_inverse_dynamics(robot.params, pose, vel, acc), args.repeat) / n
-    rows.append(("numpy Newton-Euler, vectorised (baseline)", t_np))
-    rows.append(("generated C, batch", _median_time(lambda: robot.inverse_dynamics(pose, vel, acc), args.repeat) / n))
-    m = 2000
-    rows.append(("generated C, single-sample Python call", _median_time(
-        lambda: [robot.inverse_dynamics(pose[k], vel[k], acc[k]) for k in range(m)], args.repeat) / m))
-    f = robot.functions["inverse_dynamics"]
-    mp, z = robot.params.payload_mass, np.zeros(6)
-    m2 = 300
-    rows.append(("CasADi interpreted Function, one call per sample", _median_time(
-        lambda: [f(pose[k], vel[k], acc[k], mp, z, z) for k in range(m2)], args.repeat) / m2))
-    fmap = f.map(n)
-    zn = np.zeros((6, n))
-    rows.append(("CasADi interpreted Function.map(N)", _median_time(
-        lambda: fmap(pose.T, vel.T, acc.T, np.full((1, n), mp), zn, zn), max(3, args.repeat // 2)) / n))
-    # peak memory in a separate pass: tracing allocations would slow the Python-side rows above
-    tracemalloc.start()
-    robot.inverse_dynamics(pose, vel, acc)
-    _, peak_py = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
+    for flags_label in _FLAG_SETS:
+        base = c_times[flags_label, _BASELINE, "inverse"]
+        for label in builds:
+            t_id = c_times[flags_label, label, "inverse"]
+            rows.append([flags_label, label, _us(t_id), f"{t_id / base:.2f}x",
+                         _us(c_times.get((flags_label, label, "forward"))),
+                         _us(c_times.get((flags_label, label, "forward, coulomb > 0")))])
+    _print_table(
+        f"C loop, µs per evaluation ({m} samples per loop, median of {args.repeat} rounds; ratio to the "
+        "baseline's inverse dynamics with the same flags)",
+        ["flags", "formulation", "inverse dynamics", "vs baseline", "forward dynamics", "forward, coulomb > 0"],
+        rows,
+    )
 
-    diff = np.abs(robot.inverse_dynamics(pose, vel, acc) - numpy_inverse_dynamics(robot.params, pose, vel, acc)).max()
-    print(f"6-PGK inverse dynamics, robot {robot.params.name!r}, N = {n}, median of {args.repeat} runs")
-    print(f"| {'implementation':<50} | {'us / evaluation':>15} | {'vs numpy':>9} |")
-    print(f"|{'-' * 52}|{'-' * 17}:|{'-' * 10}:|")
-    for name, t in rows:
-        print(f"| {name:<50} | {t * 1e6:>15.3f} | {t_np / t:>8.2f}x |")
-    print(f"max |C - numpy| over the batch: {diff:.2e} N")
-    print(f"peak memory of one batch call (N = {n}): Python allocations {peak_py / 2**20:.1f} MiB; "
-          f"process max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
-    print("targets: <= 1 us per evaluation in batch, <= 20 us per single-sample Python call")
+    # through Robot: the Robot's own compiled build (project flags), batch and one sample
+    n = args.n
+    robots = {newton_euler: robot, "Lagrange (CSE), the previous model": Robot(params, dynamics=lagrange_functions)}
+    pose, vel, acc = _states(robot, n, seed=0)
+    t_base = c_times["project flags", _BASELINE, "inverse"]
+    results, rows = {}, []
+    t_batch = {}
+    for label, r in robots.items():
+        r.inverse_dynamics(pose[:2], vel[:2], acc[:2])  # compile / load outside the timing
+        results[label] = r.inverse_dynamics(pose, vel, acc)
+    for label, r in robots.items():
+        t = t_batch[label] = _median_time(lambda: r.inverse_dynamics(pose, vel, acc), args.repeat) / n
+        rows.append([f"Robot.inverse_dynamics, batch (N = {n}), {label}", _us(t), f"{t / t_base:.2f}x"])
+    Qm_n = results[newton_euler]
+    for label, r in robots.items():
+        t = _median_time(lambda: r.forward_dynamics(pose, vel, Qm_n), args.repeat) / n
+        rows.append([f"Robot.forward_dynamics, batch (N = {n}), {label}", _us(t), f"{t / t_base:.2f}x"])
+    k1 = 2000
+    t = _median_time(lambda: [robot.inverse_dynamics(pose[k], vel[k], acc[k]) for k in range(k1)], args.repeat) / k1
+    rows.append([f"Robot.inverse_dynamics, one sample per Python call, {newton_euler}", _us(t), f"{t / t_base:.2f}x"])
+    f = robot.functions["inverse_dynamics"]
+    k2 = 300
+    t = _median_time(lambda: [f(pose[k], vel[k], acc[k], mp, zero6, zero6) for k in range(k2)], args.repeat) / k2
+    rows.append([f"CasADi interpreted Function, one call per sample, {newton_euler}", _us(t), f"{t / t_base:.2f}x"])
+    t = _median_time(lambda: numpy_inverse_dynamics(params, pose, vel, acc), max(3, args.repeat // 2)) / n
+    rows.append([f"numpy Newton-Euler, vectorised (N = {n})", _us(t), f"{t / t_base:.2f}x"])
+    _print_table(
+        f"Python entry points, µs per evaluation (median of {args.repeat}; ratio to the baseline's C loop with "
+        f"the project flags, {_us(t_base)} µs)",
+        ["implementation", "µs / evaluation", "vs baseline"],
+        rows,
+    )
+
+    d_lag = np.abs(results[newton_euler] - results["Lagrange (CSE), the previous model"]).max()
+    d_np = np.abs(results[newton_euler] - numpy_inverse_dynamics(params, pose, vel, acc)).max()
+    print(f"\nmax |Newton-Euler - Lagrange| over the batch: {d_lag:.2e} N; max |Newton-Euler - numpy|: {d_np:.2e} N")
+    ratio = t_batch[newton_euler] / t_base
+    t_fd = c_times["project flags", newton_euler, "forward"]
+    print(f"target batch inverse dynamics <= 0.25x the naive Lagrange: {ratio:.2f}x through Robot, "
+          f"{c_times['project flags', newton_euler, 'inverse'] / t_base:.2f}x in the C loop "
+          f"({'met' if ratio <= 0.25 else 'missed'})")
+    print(f"target one forward-dynamics evaluation <= 0.5 µs: {_us(t_fd)} µs in the C loop with the project flags "
+          f"({'met' if t_fd <= 0.5e-6 else 'missed'})")
 
 
 if __name__ == "__main__":

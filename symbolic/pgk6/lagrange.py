@@ -38,11 +38,26 @@ from symbolic.conventions import N_LEGS, angular_velocity_map, rotation_matrix
 from symbolic.pgk6.kinematics import in_out_coefficients, platform_points_in_base
 from symbolic.pgk6.parameters import RobotParameters
 
-__all__ = ["lagrange_functions"]
+__all__ = ["lagrange_functions", "energies"]
 
 
-def _energies(pose, vel, payload_mass, params: RobotParameters):
-    """Symbolic ``(T, V, q, q_dot)`` of the whole robot at ``(pose, vel)``."""
+def energies(pose, vel, payload_mass, params: RobotParameters):
+    """Symbolic kinetic and potential energy of the whole robot, the Lagrangian ``T - V`` of eq. (3).
+
+    Parameters
+    ----------
+    pose, vel : casadi 6-vectors
+        Platform pose [m, rad] and its rates [m/s, rad/s].
+    payload_mass : casadi scalar or float
+        mp [kg].
+    params : RobotParameters
+        The robot.
+
+    Returns
+    -------
+    tuple
+        ``(T, V, q, q_dot)``: energies [J], slider positions [m] and velocities [m/s] (eqs. 1-2).
+    """
     g = float(params.gravity)
     M = float(params.platform_mass) + payload_mass
     R = rotation_matrix(pose[3], pose[4], pose[5])
@@ -153,7 +168,7 @@ def lagrange_functions(params: RobotParameters, *, cse: bool = True) -> dict[str
     coul = ca.SX.sym("coulomb", 6)
     v_s = float(params.smoothing_velocity)
 
-    T, V, q, q_dot = _energies(pose, vel, mp, params)
+    T, V, q, q_dot = energies(pose, vel, mp, params)
     L = T - V
     p = ca.gradient(L, vel)                                   # dL/dq_p_dot
     dL_dq = ca.gradient(L, pose)
