@@ -259,43 +259,51 @@ def main(argv=None) -> None:
         rows,
     )
 
-    # through Robot: the Robot's own compiled build (project flags), batch and one sample
+    # through Robot: the Robot's own compiled build (project flags), batch and one sample; each row
+    # takes turns with the baseline's C loop, so that its ratio compares times of the same moments
     n = args.n
     robots = {newton_euler: robot, "Lagrange (CSE), the previous model": Robot(params, dynamics=lagrange_functions)}
     pose, vel, acc = _states(robot, n, seed=0)
-    t_base = c_times["project flags", _BASELINE, "inverse"]
-    results, rows = {}, []
-    t_batch = {}
+    baseline_loop = _CLoop(builds[_BASELINE], "bench_pgk6_" + hashlib.sha256(_BASELINE.encode()).hexdigest()[:6])
+    base_run = baseline_loop.bind("inverse_dynamics", cases["inverse"][1])
+    results, rows, ratios = {}, [], {}
     for label, r in robots.items():
         r.inverse_dynamics(pose[:2], vel[:2], acc[:2])  # compile / load outside the timing
         results[label] = r.inverse_dynamics(pose, vel, acc)
-    for label, r in robots.items():
-        t = t_batch[label] = _median_time(lambda: r.inverse_dynamics(pose, vel, acc), args.repeat) / n
-        rows.append([f"Robot.inverse_dynamics, batch (N = {n}), {label}", _us(t), f"{t / t_base:.2f}x"])
     Qm_n = results[newton_euler]
-    for label, r in robots.items():
-        t = _median_time(lambda: r.forward_dynamics(pose, vel, Qm_n), args.repeat) / n
-        rows.append([f"Robot.forward_dynamics, batch (N = {n}), {label}", _us(t), f"{t / t_base:.2f}x"])
-    k1 = 2000
-    t = _median_time(lambda: [robot.inverse_dynamics(pose[k], vel[k], acc[k]) for k in range(k1)], args.repeat) / k1
-    rows.append([f"Robot.inverse_dynamics, one sample per Python call, {newton_euler}", _us(t), f"{t / t_base:.2f}x"])
     f = robot.functions["inverse_dynamics"]
-    k2 = 300
-    t = _median_time(lambda: [f(pose[k], vel[k], acc[k], mp, zero6, zero6) for k in range(k2)], args.repeat) / k2
-    rows.append([f"CasADi interpreted Function, one call per sample, {newton_euler}", _us(t), f"{t / t_base:.2f}x"])
-    t = _median_time(lambda: numpy_inverse_dynamics(params, pose, vel, acc), max(3, args.repeat // 2)) / n
-    rows.append([f"numpy Newton-Euler, vectorised (N = {n})", _us(t), f"{t / t_base:.2f}x"])
+    k1, k2 = 2000, 300
+    entries = [(f"Robot.inverse_dynamics, batch (N = {n}), {label}", n, lambda r=r: r.inverse_dynamics(pose, vel, acc))
+               for label, r in robots.items()]
+    entries += [(f"Robot.forward_dynamics, batch (N = {n}), {label}", n, lambda r=r: r.forward_dynamics(pose, vel, Qm_n))
+                for label, r in robots.items()]
+    entries += [
+        (f"Robot.inverse_dynamics, one sample per Python call, {newton_euler}", k1,
+         lambda: [robot.inverse_dynamics(pose[k], vel[k], acc[k]) for k in range(k1)]),
+        (f"CasADi interpreted Function, one call per sample, {newton_euler}", k2,
+         lambda: [f(pose[k], vel[k], acc[k], mp, zero6, zero6) for k in range(k2)]),
+        (f"numpy Newton-Euler, vectorised (N = {n})", n, lambda: numpy_inverse_dynamics(params, pose, vel, acc)),
+    ]
+    for name, count, fn in entries:
+        t_row, t_ref = [], []
+        for _ in range(args.repeat):
+            t_row.append(_median_time(fn, 1) / count)
+            t_ref.append(base_run())
+        t, tb = float(np.median(t_row)), float(np.median(t_ref))
+        ratios[name] = t / tb
+        rows.append([name, _us(t), _us(tb), f"{t / tb:.2f}x"])
     _print_table(
-        f"Python entry points, µs per evaluation (median of {args.repeat}; ratio to the baseline's C loop with "
-        f"the project flags, {_us(t_base)} µs)",
-        ["implementation", "µs / evaluation", "vs baseline"],
+        f"Python entry points, µs per evaluation (median of {args.repeat}, each in turns with the baseline's C loop "
+        "with the project flags)",
+        ["implementation", "µs / evaluation", "baseline, same turns", "vs baseline"],
         rows,
     )
 
     d_lag = np.abs(results[newton_euler] - results["Lagrange (CSE), the previous model"]).max()
     d_np = np.abs(results[newton_euler] - numpy_inverse_dynamics(params, pose, vel, acc)).max()
     print(f"\nmax |Newton-Euler - Lagrange| over the batch: {d_lag:.2e} N; max |Newton-Euler - numpy|: {d_np:.2e} N")
-    ratio = t_batch[newton_euler] / t_base
+    ratio = ratios[entries[0][0]]
+    t_base = c_times["project flags", _BASELINE, "inverse"]
     t_fd = c_times["project flags", newton_euler, "forward"]
     print(f"target batch inverse dynamics <= 0.25x the naive Lagrange: {ratio:.2f}x through Robot, "
           f"{c_times['project flags', newton_euler, 'inverse'] / t_base:.2f}x in the C loop "
