@@ -81,7 +81,7 @@ def test_power_balance(formulation, changes):
 
 
 def test_power_balance_with_friction(formulation):
-    robot = model(formulation)
+    robot = model(formulation, coulomb=(0.5,) * 6)        # a parameter set with Coulomb friction
     visc = np.array([5.0, 4.0, 3.0, 6.0, 2.0, 1.0])
     coul = np.array([1.0, 2.0, 0.5, 1.5, 0.0, 3.0])
     pose, vel, acc = random_states(robot, 4, seed=11)
@@ -102,13 +102,17 @@ def test_rod_mass_matters_about_ten_percent(formulation):
     assert 0.03 < np.median(rel) < 0.3
 
 
-@pytest.mark.parametrize("changes", [{}, {"rod_masses": (0.1, 0.4, 0.2, 0.3, 0.0, 0.25), **_COM_OFFSET}],
-                         ids=["paper", "rods+com"])
+@pytest.mark.parametrize("changes", [{}, {"coulomb": (0.2,) * 6},
+                                     {"rod_masses": (0.1, 0.4, 0.2, 0.3, 0.0, 0.25), "coulomb": (0.2,) * 6,
+                                      **_COM_OFFSET}],
+                         ids=["paper", "coulomb", "rods+com+coulomb"])
 def test_forward_inverts_inverse(formulation, changes):
     robot = model(formulation, **changes)
     pose, vel, acc = random_states(robot, 200, seed=13)
-    visc, coul = np.full(6, 3.0), np.full(6, 0.7)
-    for kw in ({}, {"payload_mass": 3.5, "viscous": visc, "coulomb": coul}):
+    tuned = {"payload_mass": 3.5, "viscous": np.full(6, 3.0)}
+    if "coulomb" in changes:
+        tuned["coulomb"] = np.full(6, 0.7)
+    for kw in ({}, tuned):
         Qm = robot.inverse_dynamics(pose, vel, acc, **kw)
         np.testing.assert_allclose(robot.forward_dynamics(pose, vel, Qm, **kw), acc, rtol=0, atol=1e-9 * np.abs(acc).max())
 

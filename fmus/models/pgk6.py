@@ -29,6 +29,7 @@ import numpy as np
 from fmus.build import build_fmus
 from fmus.model import FmuModel, SolverDefaults
 from fmus.variables import Signal
+from symbolic.pgk6.dynamics import coulomb_is_modelled
 
 __all__ = ["plant_model", "inverse_dynamics_model", "build_pgk6_fmus", "POSE_SIGNALS", "PARAMETER_NAMES"]
 
@@ -50,12 +51,15 @@ def _robot(robot):
     return robot
 
 
-def _parameter_signals(params) -> tuple[Signal, ...]:
+def _parameter_signals(params, functions) -> tuple[Signal, ...]:
     sig = [Signal("payload_mass", "kg", float(params.payload_mass), 0.0, _MAX_PAYLOAD, "payload mass mp")]
     sig += [Signal(f"viscous_{i + 1}", "N.s/m", float(params.viscous[i]), 0.0, 1.0e6,
                    f"viscous friction of actuator {i + 1}") for i in range(6)]
-    sig += [Signal(f"coulomb_{i + 1}", "N", float(params.coulomb[i]), 0.0, 1.0e6,
-                   f"Coulomb friction of actuator {i + 1} (smoothed by tanh(q_dot / v_eps))") for i in range(6)]
+    # a parameter set without Coulomb friction gets a model without the term: its coulomb_i are pinned at 0
+    modelled = coulomb_is_modelled(functions)
+    note = "smoothed by tanh(q_dot / v_eps)" if modelled else "fixed at 0: the robot's parameter set has none"
+    sig += [Signal(f"coulomb_{i + 1}", "N", float(params.coulomb[i]), 0.0, 1.0e6 if modelled else 0.0,
+                   f"Coulomb friction of actuator {i + 1} ({note})") for i in range(6)]
     return tuple(sig)
 
 
@@ -106,7 +110,7 @@ def plant_model(robot=None, solver: SolverDefaults | None = None) -> FmuModel:
         f=f, g=g, valid=valid,
         valid_labels=tuple(f"leg {i + 1} b^2 - c" for i in range(6)),
         valid_message="pose outside the workspace (eq. (1): a leg cannot reach it)",
-        states=states, inputs=inputs, parameters=_parameter_signals(prm), outputs=outputs,
+        states=states, inputs=inputs, parameters=_parameter_signals(prm, fns), outputs=outputs,
         state_outputs=tuple(s.name for s in states),
         solver=solver or SolverDefaults(),
         description=f"6-PGK parallel robot plant ({prm.name}): platform pose and velocity driven by six motor forces",
@@ -138,7 +142,7 @@ def inverse_dynamics_model(robot=None) -> FmuModel:
         g=g, valid=valid,
         valid_labels=tuple(f"leg {i + 1} b^2 - c" for i in range(6)),
         valid_message="pose outside the workspace (eq. (1): a leg cannot reach it)",
-        inputs=inputs, parameters=_parameter_signals(prm), outputs=outputs,
+        inputs=inputs, parameters=_parameter_signals(prm, fns), outputs=outputs,
         description=f"6-PGK parallel robot inverse dynamics ({prm.name}): motor forces from the platform motion",
         default_experiment=(0.0, 0.01, 1e-3),
     )

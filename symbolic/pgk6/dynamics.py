@@ -42,10 +42,15 @@ solved by LDL^T; then ``eta_ddot = E^-1 (alpha - E_dot eta_dot)`` in closed form
 quantities of the Lagrange model follow with ``B = blockdiag(I, E)``: ``Q = B^T (w + W D^-1 d)``
 and ``mass_matrix = B^T M_X B``.
 
-**Coulomb friction is a run-time branch.** ``coulomb`` stays an input (tunable in the FMUs without
-rebuild), and the smoothed Coulomb force is a call to the Function ``coulomb_friction``, which the
-generated C evaluates as ``if (any coulomb_i != 0) {six tanh} else {zeros}``: with zero Coulomb
-friction the cost is that test and one call, not six ``tanh``.
+**Coulomb friction is a build-time parameter check.** When the parameter set has no Coulomb friction
+(``friction.coulomb`` all zero, the paper's model) the Functions are built without the Coulomb term:
+no ``tanh`` at all in the generated C. The ``coulomb`` input stays, so every caller keeps the same
+signature, but it is then unused and must be zero: :class:`symbolic.pgk6.Robot` rejects a non-zero
+value and the FMUs pin ``coulomb_i`` to ``[0, 0]`` (:func:`coulomb_is_modelled` tells them). A
+parameter set with Coulomb friction gets the term, tunable per call and in the FMUs. A run-time
+branch (a CasADi Switch around the six ``tanh``) was rejected: CasADi differentiates the branch
+taken, so at ``coulomb = 0`` the directional derivative with respect to ``coulomb_i`` (which the
+FMUs offer) would be 0 instead of ``tanh(q_dot_i / v_s)``.
 
 A tunable ``payload_mass`` changes the translational mass ``M`` only (a point mass at the COM), as
 in the Lagrange model.
@@ -59,7 +64,7 @@ import numpy as np
 from symbolic.conventions import N_LEGS, angular_velocity_map, rotation_matrix, skew
 from symbolic.pgk6.parameters import RobotParameters
 
-__all__ = ["dynamics_functions"]
+__all__ = ["dynamics_functions", "coulomb_is_modelled"]
 
 _E_Z = ca.DM([0.0, 0.0, 1.0])
 
@@ -287,32 +292,15 @@ def _angle_rates(geo: _Geometry, w):
     return ca.vertcat(w[2] + ca.sin(theta) * phi_r, phi_r, cps * w[1] - sps * w[0])
 
 
-def _coulomb_branch(smoothing_velocity: float) -> ca.Function:
-    """``coulomb_friction: (on, q_dot[6], coulomb[6]) -> (F_c[6])``, the smoothed Coulomb force [N] as a branch.
+def coulomb_is_modelled(functions: dict[str, ca.Function]) -> bool:
+    """Whether the ``inverse_dynamics`` of a set of dynamics Functions depends on its ``coulomb`` input.
 
-    ``F_c = coulomb tanh(q_dot / v_s)`` if ``on`` else ``0``. A Switch inside an MX Function built
-    with ``never_inline``: it stays one call in the SX Functions that use it (so the FMUs built from
-    them keep it too), and its generated C is an ``if`` around the six ``tanh``.
+    :func:`dynamics_functions` leaves the Coulomb term out when the parameter set has none; the
+    input then stays (same signature) but must be zero. The answer is read from the Function's
+    Jacobian sparsity, so it holds for any builder (the Lagrange reference always models it).
     """
-    qd, c = ca.SX.sym("q_dot", N_LEGS), ca.SX.sym("coulomb", N_LEGS)
-    on = ca.Function("coulomb_on", [qd, c], [c * ca.tanh(qd / float(smoothing_velocity))])
-    off = ca.Function("coulomb_off", [qd, c], [ca.SX.zeros(N_LEGS)])
-    switch = ca.Function.if_else("coulomb_switch", on, off)
-    ON, QD, C = ca.MX.sym("on"), ca.MX.sym("q_dot", N_LEGS), ca.MX.sym("coulomb", N_LEGS)
-    return ca.Function("coulomb_friction", [ON, QD, C], [switch(ON, QD, C)], ["on", "q_dot", "coulomb"], ["F_c"],
-                       {"never_inline": True})
-
-
-def _coulomb_force(branch: ca.Function, q_dot, coulomb):
-    """The Coulomb force through ``branch``, switched on by the parameter check ``any(coulomb_i != 0)``.
-
-    The test is written with comparisons in the SX caller (no ``fabs`` or ``fmax`` helper calls), so a
-    parameter set without Coulomb friction pays six comparisons and one call instead of six ``tanh``.
-    """
-    on = coulomb[0] != 0
-    for i in range(1, N_LEGS):
-        on = ca.logic_or(on, coulomb[i] != 0)
-    return branch(on, q_dot, coulomb)
+    f = functions["inverse_dynamics"]
+    return f.jac_sparsity(0, f.index_in("coulomb")).nnz() > 0
 
 
 def dynamics_functions(params: RobotParameters) -> dict[str, ca.Function]:
@@ -326,7 +314,9 @@ def dynamics_functions(params: RobotParameters) -> dict[str, ca.Function]:
         ``"generalized_forces"``: (pose, vel, acc, payload_mass) -> (Q), eq. (3);
         ``"inverse_dynamics"``: (pose, vel, acc, payload_mass, viscous, coulomb) -> (Qm) [N], eqs. (3)-(4);
         ``"forward_dynamics"``: (pose, vel, Qm, payload_mass, viscous, coulomb) -> (acc).
-        Names, inputs and outputs are those of :func:`symbolic.pgk6.lagrange.lagrange_functions`.
+        Names, inputs and outputs are those of :func:`symbolic.pgk6.lagrange.lagrange_functions`;
+        when ``params.coulomb`` is all zero the ``coulomb`` input is not used (see the module docs
+        and :func:`coulomb_is_modelled`).
     """
     pose = ca.SX.sym("pose", 6)
     vel = ca.SX.sym("vel", 6)
@@ -337,12 +327,13 @@ def dynamics_functions(params: RobotParameters) -> dict[str, ca.Function]:
     coul = ca.SX.sym("coulomb", 6)
     M_tot = float(params.platform_mass) + mp
     order = _static_pivot_order(params)
-    coulomb = _coulomb_branch(params.smoothing_velocity)
 
     geo = _Geometry(pose, params)
     mot = _Motion(geo, vel)
     q_dot = ca.vertcat(*mot.q_dot)
-    friction = visc * q_dot + _coulomb_force(coulomb, q_dot, coul)
+    friction = visc * q_dot
+    if np.any(params.coulomb != 0.0):   # the parameter check: no Coulomb friction, no tanh
+        friction += coul * ca.tanh(q_dot / float(params.smoothing_velocity))
 
     # inverse dynamics: Newton-Euler at the given twist rate, projected by D W^-1
     alpha = ca.mtimes(geo.E, acc[3:6]) + mot.alpha_bias(geo)

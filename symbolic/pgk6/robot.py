@@ -25,7 +25,7 @@ from symbolic.conventions import POSE_NAMES
 from symbolic.errors import ConvergenceError, WorkspaceError
 from symbolic.evaluation import default_backend
 from symbolic.pgk6.kinematics import characteristic_length, kinematics_functions
-from symbolic.pgk6.dynamics import dynamics_functions
+from symbolic.pgk6.dynamics import coulomb_is_modelled, dynamics_functions
 from symbolic.pgk6.parameters import RobotParameters, load_parameters
 
 __all__ = ["Robot"]
@@ -55,7 +55,9 @@ class Robot:
     Notes
     -----
     ``payload_mass``, ``viscous`` and ``coulomb`` are inputs of the dynamics Functions, so they can
-    be changed per call (keyword arguments) without rebuilding; they default to ``params``.
+    be changed per call (keyword arguments) without rebuilding; they default to ``params``. A
+    parameter set without Coulomb friction gets a model without the term (no ``tanh``): ``coulomb``
+    must then stay zero (:attr:`models_coulomb`).
     """
 
     def __init__(self, params: RobotParameters, *, evaluator=None, dynamics=None):
@@ -65,6 +67,7 @@ class Robot:
         self._functions: dict[str, ca.Function] | None = None
         self._evaluators: dict | None = None
         self._default_dyn: list[np.ndarray] | None = None
+        self._models_coulomb: bool | None = None
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
@@ -329,7 +332,19 @@ class Robot:
             if np.any(a < 0.0):
                 raise ValueError(f"{name} must be >= 0, got {a[0].tolist()}")
             out.append(a[0])
+        if np.any(out[2] != 0.0) and not self.models_coulomb:
+            raise ValueError(f"coulomb = {out[2].tolist()} N, but robot {self.params.name!r} is modelled without "
+                             "Coulomb friction (its parameter set has friction.coulomb = 0); give the parameter set "
+                             "non-zero friction.coulomb to model and tune it")
         return out
+
+    @property
+    def models_coulomb(self) -> bool:
+        """Whether the dynamics model the Coulomb friction (tunable by ``coulomb=``); see
+        :func:`symbolic.pgk6.dynamics.coulomb_is_modelled`."""
+        if self._models_coulomb is None:
+            self._models_coulomb = coulomb_is_modelled(self.functions)
+        return self._models_coulomb
 
     def _eval(self, name, single, *inputs):
         f = self.evaluators[name]
