@@ -11,8 +11,8 @@ as C and timed in a C loop in the same run. Tables:
    (:func:`fmus.codegen.generate_c`) plus a small C timing loop, compiled into one library by
    :func:`fmus.codegen.compile_shared` with the project's flags, and, for information, with
    ``-O3 -march=native`` and ``-O3 -march=native -fno-semantic-interposition`` appended. Each
-   timing is one C loop over ``--loop`` distinct samples; the formulations take turns, ``--repeat``
-   rounds, and the table gives the median. Build products go to the cache
+   timing is one C loop over ``--loop`` distinct samples; all builds and flag sets take turns,
+   ``--repeat`` rounds, and the table gives the median. Build products go to the cache
    (``$PGK_COSIM_CACHE``/bench). For information, a textbook Lagrange form (``M q_ddot + C + G``
    with ``ca.jacobian``, no CSE) is timed beside the baseline;
 3. µs per evaluation through :class:`symbolic.pgk6.Robot` on ``(N, 6)`` arrays (the Robot's own
@@ -213,6 +213,7 @@ def main(argv=None) -> None:
         "textbook Lagrange (no CSE), information": textbook_lagrange(params),
         "Lagrange (CSE), the previous model": lagrange_functions(params),
         "Newton-Euler (generated model)": dynamics_functions(params),
+        "Newton-Euler, parameter set with Coulomb friction": dynamics_functions(params.with_changes(coulomb=[0.7] * 6)),
     }
     newton_euler = "Newton-Euler (generated model)"
     _print_table(
@@ -226,36 +227,33 @@ def main(argv=None) -> None:
     pose, vel, acc = _states(robot, m, seed=1)
     mp, zero6, coul = np.array([params.payload_mass]), np.zeros(6), np.full(6, 0.7)
     Qm = robot.inverse_dynamics(pose, vel, acc)
-    cases = {"inverse": ("inverse_dynamics", (pose, vel, acc, mp, zero6, zero6)),
-             "forward": ("forward_dynamics", (pose, vel, Qm, mp, zero6, zero6)),
-             "forward, coulomb > 0": ("forward_dynamics", (pose, vel, Qm, mp, zero6, coul))}
-    c_times: dict = {}
+    cases = {"inverse": ("inverse_dynamics", (pose, vel, acc, mp, zero6, coul)),
+             "forward": ("forward_dynamics", (pose, vel, Qm, mp, zero6, coul))}
+    runs = {}
     for flags_label, flags in _FLAG_SETS.items():
-        runs = {}
         for label, fns in builds.items():
             tag = hashlib.sha256(label.encode()).hexdigest()[:6]
             loop = _CLoop(fns, f"bench_pgk6_{tag}", flags)
             for case, (name, inputs) in cases.items():
                 if name in fns:
-                    runs[label, case] = loop.bind(name, inputs)
-        samples: dict = {key: [] for key in runs}
-        for _ in range(args.repeat):      # formulations take turns, so load changes hit them alike
-            for key, run in runs.items():
-                samples[key].append(run())
-        for (label, case), ts in samples.items():
-            c_times[flags_label, label, case] = float(np.median(ts))
+                    runs[flags_label, label, case] = loop.bind(name, inputs)
+    samples: dict = {key: [] for key in runs}
+    for _ in range(args.repeat):      # every build and flag set takes turns, so load changes hit them alike
+        for key, run in runs.items():
+            samples[key].append(run())
+    c_times = {key: float(np.median(ts)) for key, ts in samples.items()}
     rows = []
     for flags_label in _FLAG_SETS:
         base = c_times[flags_label, _BASELINE, "inverse"]
         for label in builds:
             t_id = c_times[flags_label, label, "inverse"]
             rows.append([flags_label, label, _us(t_id), f"{t_id / base:.2f}x",
-                         _us(c_times.get((flags_label, label, "forward"))),
-                         _us(c_times.get((flags_label, label, "forward, coulomb > 0")))])
+                         _us(c_times.get((flags_label, label, "forward")))])
     _print_table(
         f"C loop, µs per evaluation ({m} samples per loop, median of {args.repeat} rounds; ratio to the "
-        "baseline's inverse dynamics with the same flags)",
-        ["flags", "formulation", "inverse dynamics", "vs baseline", "forward dynamics", "forward, coulomb > 0"],
+        "baseline's inverse dynamics with the same flags; coulomb = 0.7 N, which only the Lagrange forms and "
+        "the Coulomb parameter set model)",
+        ["flags", "formulation", "inverse dynamics", "vs baseline", "forward dynamics"],
         rows,
     )
 
