@@ -1,4 +1,4 @@
-"""The 6-PGK parallel robot: the Python face of its kinematics and Lagrange dynamics.
+"""The 6-PGK parallel robot: the Python face of its kinematics and dynamics.
 
 >>> from symbolic.pgk6 import Robot
 >>> robot = Robot.default()
@@ -25,7 +25,7 @@ from symbolic.conventions import POSE_NAMES
 from symbolic.errors import ConvergenceError, WorkspaceError
 from symbolic.evaluation import default_backend
 from symbolic.pgk6.kinematics import characteristic_length, kinematics_functions
-from symbolic.pgk6.dynamics import dynamics_functions
+from symbolic.pgk6.dynamics import coulomb_is_modelled, dynamics_functions
 from symbolic.pgk6.parameters import RobotParameters, load_parameters
 
 __all__ = ["Robot"]
@@ -47,11 +47,17 @@ class Robot:
     evaluator : callable, optional
         The evaluator backend (:mod:`symbolic.evaluation`): ``None`` for the default (generated C),
         :func:`symbolic.evaluation.interpreted` for CasADi's interpreter.
+    dynamics : callable, optional
+        ``dynamics(params) -> dict`` of the named dynamics Functions: ``None`` for the generated
+        Newton-Euler model (:func:`symbolic.pgk6.dynamics.dynamics_functions`),
+        :func:`symbolic.pgk6.lagrange.lagrange_functions` for the Lagrange reference.
 
     Notes
     -----
     ``payload_mass``, ``viscous`` and ``coulomb`` are inputs of the dynamics Functions, so they can
-    be changed per call (keyword arguments) without rebuilding; they default to ``params``.
+    be changed per call (keyword arguments) without rebuilding; they default to ``params``. A
+    parameter set without Coulomb friction gets a model without the term (no ``tanh``): ``coulomb``
+    must then stay zero (:attr:`models_coulomb`).
 
     Examples
     --------
@@ -71,12 +77,14 @@ class Robot:
     (4, 6)
     """
 
-    def __init__(self, params: RobotParameters, *, evaluator=None):
+    def __init__(self, params: RobotParameters, *, evaluator=None, dynamics=None):
         self.params = params
         self.evaluator = evaluator
+        self.dynamics = dynamics
         self._functions: dict[str, ca.Function] | None = None
         self._evaluators: dict | None = None
         self._default_dyn: list[np.ndarray] | None = None
+        self._models_coulomb: bool | None = None
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
@@ -96,7 +104,8 @@ class Robot:
     def functions(self) -> dict[str, ca.Function]:
         """The named casadi Functions (SX): kinematics and dynamics, see the module docs."""
         if self._functions is None:
-            self._functions = {**kinematics_functions(self.params), **dynamics_functions(self.params)}
+            build = dynamics_functions if self.dynamics is None else self.dynamics
+            self._functions = {**kinematics_functions(self.params), **build(self.params)}
         return self._functions
 
     @property
@@ -340,7 +349,19 @@ class Robot:
             if np.any(a < 0.0):
                 raise ValueError(f"{name} must be >= 0, got {a[0].tolist()}")
             out.append(a[0])
+        if np.any(out[2] != 0.0) and not self.models_coulomb:
+            raise ValueError(f"coulomb = {out[2].tolist()} N, but robot {self.params.name!r} is modelled without "
+                             "Coulomb friction (its parameter set has friction.coulomb = 0); give the parameter set "
+                             "non-zero friction.coulomb to model and tune it")
         return out
+
+    @property
+    def models_coulomb(self) -> bool:
+        """Whether the dynamics model the Coulomb friction (tunable by ``coulomb=``); see
+        :func:`symbolic.pgk6.dynamics.coulomb_is_modelled`."""
+        if self._models_coulomb is None:
+            self._models_coulomb = coulomb_is_modelled(self.functions)
+        return self._models_coulomb
 
     def _eval(self, name, single, *inputs):
         f = self.evaluators[name]
