@@ -8,9 +8,12 @@ variables), the block's parameter values as an inline ``ssd:ParameterBindings`` 
 annotation (``type="org.pgk-cosim.experiment"``). Only FMU blocks can be exported: a Python or
 ONNX block has no SSP representation and is refused with its name.
 
-Import (:func:`import_ssp`) reads such a file (or any SSP 1.0 file whose components are FMUs,
-connectors Real and parameters inline Real / Integer values), extracts the FMUs to a folder
+Import (:func:`import_ssp`) reads such a file (or any SSP 1.0 file whose components are FMUs and
+whose parameters are inline values), extracts the ``SystemStructure.ssd`` and the FMUs to a folder
 and returns the :class:`~cosim.runtime.system.System` (scalar ports), the experiment and the folder.
+An archive is untrusted input: unsafe member names, links, device entries and archives over the
+documented limits (:data:`MAX_MEMBERS`, :data:`MAX_BYTES`, :data:`MAX_SSD_BYTES`) are refused
+before anything is written, members are streamed to disk, and the XML is parsed by ``defusedxml``.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 import ctypes.util
 import os
 import shutil
+import stat
 import sys
 import tempfile
 import xml.etree.ElementTree as ET
@@ -25,12 +29,15 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import defusedxml.ElementTree as DefusedET
 import numpy as np
+from defusedxml import DefusedXmlException
 
 from cosim.runtime.blocks import FMUBlock
 from cosim.runtime.system import System
 
-__all__ = ["export_ssp", "import_ssp", "SSPExperiment", "NS", "engine_environment"]
+__all__ = ["export_ssp", "import_ssp", "SSPExperiment", "NS", "MAX_MEMBERS", "MAX_BYTES", "MAX_SSD_BYTES",
+           "engine_environment"]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -209,8 +216,32 @@ def export_ssp(system: System, path, *, name: str = "system", start_time: float 
     return path
 
 
-def import_ssp(path, *, extract_to=None) -> tuple[System, SSPExperiment, Path]:
+# -- import -----------------------------------------------------------------------------------------
+#: Limits of :func:`import_ssp` (each one a keyword argument that overrides it): at most ``MAX_MEMBERS``
+#: archive members, at most ``MAX_BYTES`` uncompressed bytes in all (declared by the archive, and
+#: counted again while reading), at most ``MAX_SSD_BYTES`` for the ``SystemStructure.ssd`` that is
+#: parsed in memory. The FMUs inside are zip archives too and are held to the same limits.
+MAX_MEMBERS = 1000
+MAX_BYTES = 1 << 30
+MAX_SSD_BYTES = 16 << 20
+_CHUNK = 1 << 20  # bytes read and written at a time: the memory an extraction needs, whatever the member size
+_SSD = "SystemStructure.ssd"
+
+
+def import_ssp(path, *, extract_to=None, max_members: int = MAX_MEMBERS, max_bytes: int = MAX_BYTES,
+               max_ssd_bytes: int = MAX_SSD_BYTES) -> tuple[System, SSPExperiment, Path]:
     """Read an SSP 1.0 archive into a :class:`~cosim.runtime.system.System` of FMU blocks.
+
+    The archive is untrusted input. Before anything is written, it is refused (``ValueError``
+    naming the member and the reason) when a member name is absolute, holds a ``..``
+    component, a backslash or a drive letter, or is repeated; when a member is a symbolic link
+    or a device, FIFO or socket entry; when it has more than ``max_members`` members or its
+    members declare more than ``max_bytes`` uncompressed bytes in all. The same checks apply to
+    each FMU inside (an FMU is a zip archive too) and to the ``source`` of each component. Members
+    are streamed to disk in 1 MiB chunks, counting the bytes actually read against the declared
+    size and the limit, so memory stays bounded whatever the archive holds. The
+    ``SystemStructure.ssd`` (at most ``max_ssd_bytes``) is parsed with ``defusedxml``: a DTD, an
+    entity declaration or an external reference is refused.
 
     Parameters
     ----------
@@ -218,7 +249,10 @@ def import_ssp(path, *, extract_to=None) -> tuple[System, SSPExperiment, Path]:
         The ``.ssp`` file.
     extract_to : path-like, optional
         Folder for the FMUs (default: a new temporary folder, returned so the caller can
-        remove it).
+        remove it). Nothing is written outside it.
+    max_members, max_bytes, max_ssd_bytes : int
+        Limits (count, bytes); the defaults are :data:`MAX_MEMBERS`, :data:`MAX_BYTES` and
+        :data:`MAX_SSD_BYTES`.
 
     Returns
     -------
@@ -226,23 +260,29 @@ def import_ssp(path, *, extract_to=None) -> tuple[System, SSPExperiment, Path]:
         One :class:`~cosim.runtime.blocks.FMUBlock` per component, named like it, with scalar ports.
     experiment : SSPExperiment
     folder : pathlib.Path
-        Where the FMUs were extracted.
+        Where the ``SystemStructure.ssd`` and the FMUs were extracted: an unpacked SSP that other
+        engines can load.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"SSP file {str(path)!r} does not exist")
     try:
         zf = zipfile.ZipFile(path)
-    except zipfile.BadZipFile:
-        raise ValueError(f"{str(path)!r} is not an SSP archive (not a zip file)") from None
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise ValueError(f"{str(path)!r} is not an SSP archive (not a zip file: {exc})") from None
     with zf:
-        if "SystemStructure.ssd" not in zf.namelist():
-            raise ValueError(f"{str(path)!r} has no SystemStructure.ssd")
+        limits = _Limits(max_members, max_bytes)
+        infos = _checked_members(zf, str(path), limits)
+        if _SSD not in infos:
+            raise ValueError(f"{str(path)!r} has no {_SSD}")
+        ssd = _read_ssd_bytes(zf, infos[_SSD], str(path), max_ssd_bytes)
+        root = _parse_xml(ssd, f"{path}:{_SSD}")
         created = extract_to is None
         folder = Path(tempfile.mkdtemp(prefix="cosim_ssp_")) if created else Path(extract_to)
-        folder.mkdir(parents=True, exist_ok=True)
         try:
-            system, experiment = _read_ssd(path, zf, folder)
+            folder.mkdir(parents=True, exist_ok=True)
+            system, experiment = _read_ssd(path, root, zf, infos, folder, limits)
+            _write_inside(folder, _SSD, [ssd])
         except BaseException:
             if created:
                 shutil.rmtree(folder, ignore_errors=True)
@@ -250,42 +290,183 @@ def import_ssp(path, *, extract_to=None) -> tuple[System, SSPExperiment, Path]:
     return system, experiment, folder
 
 
-def _read_ssd(path: Path, zf: zipfile.ZipFile, folder: Path) -> tuple[System, SSPExperiment]:
-    root = ET.fromstring(zf.read("SystemStructure.ssd"))
+@dataclass
+class _Limits:
+    """What an import may still read: members per archive, and uncompressed bytes left (all archives)."""
+
+    members: int
+    bytes_left: int
+
+
+def _unsafe_name(name: str) -> str | None:
+    """Why a member name (or a component's ``source``) may not become a path inside the target folder, or None."""
+    if not name or "\x00" in name:
+        return "is empty or holds a NUL byte"
+    if "\\" in name:
+        return "holds a backslash (a Windows path separator)"
+    if name.startswith("/") or (len(name) > 1 and name[1] == ":"):
+        return "is an absolute path"
+    if ".." in name.split("/"):
+        return "has a '..' component"
+    return None
+
+
+def _unsafe_kind(info: zipfile.ZipInfo) -> str | None:
+    """Why a member's file type (the Unix mode in its external attributes) is refused, or None."""
+    mode = stat.S_IFMT(info.external_attr >> 16)
+    if mode in (0, stat.S_IFREG, stat.S_IFDIR):
+        return None
+    return "is a symbolic link" if mode == stat.S_IFLNK else "is a device, FIFO or socket entry"
+
+
+def _checked_members(zf: zipfile.ZipFile, label: str, limits: _Limits) -> dict[str, zipfile.ZipInfo]:
+    """The members of ``zf`` by name, once every one has passed the checks of :func:`import_ssp`."""
+    infos = zf.infolist()
+    if len(infos) > limits.members:
+        raise ValueError(f"{label!r} has {len(infos)} members; at most {limits.members} are accepted")
+    by_name: dict[str, zipfile.ZipInfo] = {}
+    declared = 0
+    for info in infos:
+        reason = _unsafe_name(info.filename) or _unsafe_kind(info)
+        if reason is None and info.filename in by_name:
+            reason = "appears more than once"
+        if reason is not None:
+            raise ValueError(f"{label!r}: member {info.filename!r} {reason}; the archive is refused")
+        by_name[info.filename] = info
+        declared += info.file_size
+    if declared > limits.bytes_left:
+        raise ValueError(f"{label!r}: its members declare {declared} uncompressed bytes; at most "
+                         f"{limits.bytes_left} are accepted")
+    return by_name
+
+
+def _chunks(zf: zipfile.ZipFile, info: zipfile.ZipInfo, label: str, limits: _Limits):
+    """The bytes of one member, ``_CHUNK`` at a time, refused as soon as more is read than declared or allowed."""
+    read = 0
+    try:
+        with zf.open(info) as fh:
+            while chunk := fh.read(_CHUNK):
+                read += len(chunk)
+                if read > info.file_size or read > limits.bytes_left:
+                    raise ValueError(f"{label!r}: member {info.filename!r} holds more than its declared "
+                                     f"{info.file_size} bytes or the {limits.bytes_left} bytes left to the import")
+                yield chunk
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, NotImplementedError) as exc:
+        raise ValueError(f"{label!r}: member {info.filename!r} cannot be read: {exc}") from None
+    if read != info.file_size:
+        raise ValueError(f"{label!r}: member {info.filename!r} holds {read} bytes, not its declared {info.file_size}")
+    limits.bytes_left -= read
+
+
+def _read_ssd_bytes(zf, info, label: str, max_ssd_bytes: int) -> bytes:
+    if info.file_size > max_ssd_bytes:
+        raise ValueError(f"{label!r}: {_SSD} declares {info.file_size} bytes; at most {max_ssd_bytes} are accepted")
+    return b"".join(_chunks(zf, info, label, _Limits(0, max_ssd_bytes)))
+
+
+def _parse_xml(data: bytes, label: str):
+    """The element tree of ``data``; a DTD, an entity or an external reference is refused (``defusedxml``)."""
+    try:
+        return DefusedET.fromstring(data, forbid_dtd=True, forbid_entities=True, forbid_external=True)
+    except DefusedXmlException as exc:
+        raise ValueError(f"{label}: refused XML ({type(exc).__name__}: {exc}); an SSD needs no DTD or entities") from None
+    except ET.ParseError as exc:
+        raise ValueError(f"{label}: not well-formed XML: {exc}") from None
+
+
+def _write_inside(folder: Path, name: str, chunks) -> Path:
+    """Write ``chunks`` to ``folder/name`` through a temporary file renamed into place, never outside ``folder``.
+
+    An existing file, or a symbolic link, at the target is replaced, not followed; a symbolic
+    link among the parent folders that leads out of ``folder`` is refused.
+    """
+    base = folder.resolve()
+    target = base / name
+    parent = base
+    for part in Path(name).parent.parts:  # one folder at a time, so that no folder is made through a link
+        parent = parent / part
+        if parent.is_symlink():
+            raise ValueError(f"{name!r} would be written through the symbolic link {parent}; refused")
+        parent.mkdir(exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".ssp_", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            for chunk in chunks:
+                fh.write(chunk)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return target
+
+
+def _extract_fmu(zf, info, label: str, folder: Path, limits: _Limits) -> Path:
+    """Extract one FMU member into ``folder``, then check the FMU (a zip archive) like the SSP itself."""
+    if info.is_dir():
+        raise ValueError(f"{label!r}: {info.filename!r} is a folder, not an FMU")
+    target = _write_inside(folder, info.filename, _chunks(zf, info, label, limits))
+    try:
+        with zipfile.ZipFile(target) as inner:
+            members = _checked_members(inner, f"{label}:{info.filename}", limits)
+    except zipfile.BadZipFile as exc:
+        raise ValueError(f"{label!r}: {info.filename!r} is not an FMU (not a zip file: {exc})") from None
+    # the FMU is unpacked again when it is loaded: its contents count against what the import may write
+    limits.bytes_left -= sum(m.file_size for m in members.values())
+    return target
+
+
+def _number(el, attr: str, what: str, kind=float):
+    text = el.get(attr)
+    try:
+        return kind(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: {attr}={text!r} is not a valid {kind.__name__}") from None
+
+
+def _read_ssd(path: Path, root, zf: zipfile.ZipFile, infos: dict, folder: Path,
+              limits: _Limits) -> tuple[System, SSPExperiment]:
+    label = str(path)
+    if root.tag != _q("ssd", "SystemStructureDescription"):
+        raise ValueError(f"{label!r}: {_SSD} is not an SSP 1.0 SystemStructureDescription (root {root.tag!r})")
     sysel = root.find("ssd:System", NS)
     if sysel is None:
-        raise ValueError(f"{str(path)!r}: SystemStructure.ssd has no ssd:System element")
-    blocks = []
+        raise ValueError(f"{label!r}: {_SSD} has no ssd:System element")
+    blocks, extracted = [], {}
     for comp in sysel.findall("ssd:Elements/ssd:Component", NS):
         cname, source = comp.get("name"), comp.get("source")
         ctype = comp.get("type", "application/x-fmu-sharedlibrary")
         if ctype != "application/x-fmu-sharedlibrary" or not source:
-            raise ValueError(f"{str(path)!r}: component {cname!r} has type {ctype!r}; only FMU components are supported")
-        if source not in zf.namelist():
-            raise ValueError(f"{str(path)!r}: component {cname!r} refers to {source!r}, which is not in the archive")
-        target = folder / source
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_bytes(zf.read(source))
+            raise ValueError(f"{label!r}: component {cname!r} has type {ctype!r}; only FMU components are supported")
+        reason = _unsafe_name(source) or (f"is a URI ({source.split(':')[0]}:)" if ":" in source else None)
+        if reason is not None:
+            raise ValueError(f"{label!r}: component {cname!r} has source {source!r}, which {reason}")
+        if source not in infos:
+            raise ValueError(f"{label!r}: component {cname!r} refers to {source!r}, which is not in the archive")
+        if source not in extracted:
+            extracted[source] = _extract_fmu(zf, infos[source], label, folder, limits)
         params = {}
         for binding in comp.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
             unsupported = [a for a in ("source", "prefix") if binding.get(a)]
             if unsupported or binding.find("ssd:ParameterMapping", NS) is not None:
                 what = ", ".join(f"{a}={binding.get(a)!r}" for a in unsupported) or "a ParameterMapping"
-                raise ValueError(f"{str(path)!r}: component {cname!r} binds parameters through {what}; only inline "
+                raise ValueError(f"{label!r}: component {cname!r} binds parameters through {what}; only inline "
                                  "ssv:ParameterSet values are supported")
         for p in comp.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
                               "ssv:ParameterSet/ssv:Parameters/ssv:Parameter", NS):
-            real, integer, boolean = (p.find(f"ssv:{t}", NS) for t in ("Real", "Integer", "Boolean"))
+            pname = p.get("name")
+            what = f"{label!r}: parameter {pname!r} of {cname!r}"
+            real, integer, boolean, string = (p.find(f"ssv:{t}", NS) for t in ("Real", "Integer", "Boolean", "String"))
             if real is not None:
-                params[p.get("name")] = float(real.get("value"))
+                params[pname] = _number(real, "value", what)
             elif integer is not None:
-                params[p.get("name")] = int(integer.get("value"))
+                params[pname] = _number(integer, "value", what, int)
             elif boolean is not None:
-                params[p.get("name")] = boolean.get("value") in ("true", "1")
+                params[pname] = boolean.get("value") in ("true", "1")
+            elif string is not None:
+                params[pname] = string.get("value", "")
             else:
-                raise ValueError(f"{str(path)!r}: parameter {p.get('name')!r} of {cname!r} is not Real, Integer "
-                                 "or Boolean")
-        blocks.append(FMUBlock(target, cname, parameters=params))
+                raise ValueError(f"{what} is not Real, Integer, Boolean or String")
+        blocks.append(FMUBlock(extracted[source], cname, parameters=params))
     system = System(blocks)
     for c in sysel.findall("ssd:Connections/ssd:Connection", NS):
         system.connect(f"{c.get('startElement')}.{c.get('startConnector')}",
@@ -293,14 +474,15 @@ def _read_ssd(path: Path, zf: zipfile.ZipFile, folder: Path) -> tuple[System, SS
     exp = root.find("ssd:DefaultExperiment", NS)
     experiment = SSPExperiment()
     if exp is not None:
+        what = f"{label!r}: ssd:DefaultExperiment"
         step = None
         for ann in exp.findall("ssd:Annotations/ssc:Annotation", NS):
             if ann.get("type") == _ANNOTATION:
                 e = ann.find("Experiment")
                 if e is not None and e.get("stepSize"):
-                    step = float(e.get("stepSize"))
-        stop = exp.get("stopTime")
-        experiment = SSPExperiment(float(exp.get("startTime", 0.0)), None if stop is None else float(stop), step)
+                    step = _number(e, "stepSize", what)
+        stop = None if exp.get("stopTime") is None else _number(exp, "stopTime", what)
+        start = 0.0 if exp.get("startTime") is None else _number(exp, "startTime", what)
+        experiment = SSPExperiment(start, stop, step)
     system.check()
     return system, experiment
-
