@@ -9,7 +9,11 @@ Run in a subprocess so that a crash in the importer is a failed test, not a dead
 import json
 import sys
 
-from ecospy import EcosSimulation, EcosSimulationStructure
+from cosim.runtime.engines import import_ecospy
+
+# no LD_LIBRARY_PATH: import_ecospy loads oneTBB from PyPI's tbb package where the system has none
+ecospy = import_ecospy()
+EcosSimulation, EcosSimulationStructure = ecospy.EcosSimulation, ecospy.EcosSimulationStructure
 
 
 def main(spec_path: str) -> int:

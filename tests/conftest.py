@@ -2,33 +2,13 @@
 
 from __future__ import annotations
 
-import ctypes
-import os
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from symbolic.pgk6 import Robot
 
-
-def _use_pip_tbb() -> None:
-    """Ecos (ecospy), an independent FMI importer of the tests, links oneTBB (libtbb.so.12).
-
-    Without the system library, use the one of PyPI's ``tbb`` package (a test dependency): put it
-    on the library path of the importer subprocesses (:func:`cosim.runtime.ssp.engine_environment`) and
-    preload it for the tests that import ecospy in this process.
-    """
-    from cosim.runtime.ssp import engine_environment
-
-    env = engine_environment()
-    if env.get("LD_LIBRARY_PATH") != os.environ.get("LD_LIBRARY_PATH"):
-        os.environ["LD_LIBRARY_PATH"] = env["LD_LIBRARY_PATH"]
-        ctypes.CDLL(str(Path(sys.prefix) / "lib" / "libtbb.so.12"), mode=ctypes.RTLD_GLOBAL)
-
-
-_use_pip_tbb()
+# Ecos (ecospy) needs no library path here: its users (tests/_ecos_run.py, ``cosim ssp run --engine ecos``)
+# import it through cosim.runtime.engines.import_ecospy, which loads oneTBB from PyPI's tbb package.
 
 
 @pytest.fixture(scope="session")

@@ -1,8 +1,5 @@
-"""SSP 1.0 export / import: round trip through our master, and the export run by an independent engine (Ecos)."""
+"""SSP 1.0 export / import: round trip through our master, and the export run by the independent engines (Ecos, libcosim)."""
 
-import json
-import subprocess
-import sys
 import zipfile
 
 import numpy as np
@@ -13,6 +10,7 @@ from cosim.runtime.system import System, WiringError
 from cosim.runtime.ssp import export_ssp, import_ssp
 from fmus.build import build_fmu
 
+from _ssp_helpers import cli_run
 from test_master_fmu import first_order
 
 PARAMS_A = {"a": -1.0, "b": 2.0, "solver": 2, "rel_tol": 1e-12, "abs_tol": 1e-14}
@@ -43,31 +41,15 @@ def test_export_structure_and_import_round_trip(two_fmus, tmp_path):
         np.testing.assert_array_equal(r1.data, r2.data)
 
 
-ECOS_SCRIPT = """
-import json, sys
-from ecospy import EcosSimulation
-with EcosSimulation(ssp_path=sys.argv[1], step_size=float(sys.argv[2])) as sim:
-    sim.init(parameter_set="initialValues")
-    out = {"A": [sim.get_real("A::y")], "B": [sim.get_real("B::y")]}
-    for _ in range(int(sys.argv[3])):
-        sim.step()
-        out["A"].append(sim.get_real("A::y"))
-        out["B"].append(sim.get_real("B::y"))
-print(json.dumps(out))
-"""
-
-
-def test_exported_ssp_runs_in_ecos_like_our_jacobi_master(two_fmus):
+@pytest.mark.parametrize("engine", ["ecos", "libcosim"])
+def test_exported_ssp_runs_in_the_independent_engines_like_our_jacobi_master(two_fmus, tmp_path, engine):
+    """No feedthrough between the two FMUs: every engine computes the same sequence, to rounding."""
     sys_, ssp = two_fmus
-    # a subprocess: a crash of the other engine is a failed test, not a dead session (ecospy needs the
-    # system library libtbb.so.12, Debian package libtbb12)
-    proc = subprocess.run([sys.executable, "-c", ECOS_SCRIPT, str(ssp), "0.05", "40"], capture_output=True,
-                          text=True, timeout=120)
-    assert proc.returncode == 0, f"Ecos failed: {proc.stderr.strip()[-2000:]}"
-    ecos = json.loads(proc.stdout.strip().splitlines()[-1])
+    got = cli_run(ssp, engine, tmp_path)
     ours = sys_.run(t_end=2.0, h=0.05, method="jacobi")
-    np.testing.assert_allclose(ecos["A"], ours["A.y"], rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(ecos["B"], ours["B.y"], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(got["time"], ours.time, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got["A.y"], ours["A.y"], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(got["B.y"], ours["B.y"], rtol=1e-12, atol=1e-14)
 
 
 def test_export_refuses_python_blocks_and_import_refuses_bad_files(tmp_path):

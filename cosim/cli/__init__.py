@@ -10,12 +10,13 @@ from cosim.cli import identify as _identify
 from cosim.cli import model as _model
 from cosim.cli import pam as _pam
 from cosim.cli import run as _run
+from cosim.cli import ssp as _ssp
 
 __all__ = ["main", "build_parser"]
 
 # Each command module exposes ``add_parser(subparsers)`` and sets ``func`` on
 # its parsers; adding a command group is one line here.
-_COMMAND_MODULES = [_model, _fmu, _identify, _run, _pam]
+_COMMAND_MODULES = [_model, _fmu, _identify, _run, _pam, _ssp]
 
 
 def build_parser() -> argparse.ArgumentParser:
