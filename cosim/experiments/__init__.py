@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from cosim.experiments.pam.scenario import pam_feedforward
+from cosim.experiments.pam.scenario import wiring as _wiring_d
 from cosim.experiments.pgk6 import inverse_dynamics_data, model_based_control, online_identification
+from cosim.experiments.pgk6.inverse_dynamics_data import wiring as _wiring_a
+from cosim.experiments.pgk6.model_based_control import wiring as _wiring_c
+from cosim.experiments.pgk6.online_identification import wiring as _wiring_b
 
-__all__ = ["SCENARIOS", "run_scenario"]
+__all__ = ["SCENARIOS", "run_scenario", "scenario_wiring"]
 
 #: Scenario name -> the function that runs it (``f(out=None, **options) -> summary dict``).
 _FUNCTIONS = {
@@ -15,6 +19,9 @@ _FUNCTIONS = {
     "pam-feedforward": pam_feedforward,
 }
 SCENARIOS = tuple(_FUNCTIONS)
+#: Scenario name -> the function that builds the system of its (first) run without running it.
+_WIRINGS = {"inverse-dynamics-data": _wiring_a, "online-identification": _wiring_b,
+            "model-based-control": _wiring_c, "pam-feedforward": _wiring_d}
 
 
 def run_scenario(name: str, out=None, **options) -> dict:
@@ -22,3 +29,10 @@ def run_scenario(name: str, out=None, **options) -> dict:
     if name not in _FUNCTIONS:
         raise ValueError(f"unknown scenario {name!r}; scenarios are {list(SCENARIOS)}")
     return _FUNCTIONS[name](out, **options)
+
+
+def scenario_wiring(name: str, **options):
+    """The wiring of a scenario by name: ``(system, t_end, h)`` of its first run (s), built, not run."""
+    if name not in _WIRINGS:
+        raise ValueError(f"unknown scenario {name!r}; scenarios are {list(SCENARIOS)}")
+    return _WIRINGS[name](**options)

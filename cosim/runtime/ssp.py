@@ -37,7 +37,7 @@ from cosim.runtime.blocks import FMUBlock
 from cosim.runtime.system import System
 
 __all__ = ["export_ssp", "import_ssp", "SSPExperiment", "NS", "MAX_MEMBERS", "MAX_BYTES", "MAX_SSD_BYTES",
-           "engine_environment"]
+           "fmu_only", "read_ssd_root", "engine_environment", "DEFAULT_PARAMETER_SET"]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -45,6 +45,8 @@ NS = {
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
 }
 _ANNOTATION = "org.pgk-cosim.experiment"
+#: The name :func:`export_ssp` gives every component's parameter set.
+DEFAULT_PARAMETER_SET = "initialValues"
 for _p, _u in NS.items():
     ET.register_namespace(_p, _u)
 
@@ -107,9 +109,30 @@ def _connector_type(block, port, n_variables: int) -> str:
     return element
 
 
+def fmu_only(system: System) -> tuple[System, list[str], list[tuple[str, str]]]:
+    """The part of ``system`` that SSP can hold: its FMU blocks and the connections between them.
+
+    Returns
+    -------
+    part : cosim.runtime.system.System
+        The FMU blocks (the same objects) and the connections whose two ends are FMU blocks. An
+        FMU input that a left-out block fed is unconnected in ``part``: it keeps its start value.
+    left_out : list of str
+        ``"name (BlockType)"`` of every other block.
+    dropped : list of (str, str)
+        The connections that had a left-out block at one end.
+    """
+    keep = {n: b for n, b in system.blocks.items() if isinstance(b, FMUBlock)}
+    left_out = [f"{n} ({type(b).__name__})" for n, b in system.blocks.items() if n not in keep]
+    kept, dropped = [], []
+    for src, dst in system.connections:
+        (kept if src.split(".")[0] in keep and dst.split(".")[0] in keep else dropped).append((src, dst))
+    return System(keep.values(), kept), left_out, dropped
+
+
 def export_ssp(system: System, path, *, name: str = "system", start_time: float = 0.0,
                stop_time: float | None = None, step_size: float | None = None,
-               parameter_set: str = "initialValues") -> Path:
+               parameter_set: str = DEFAULT_PARAMETER_SET) -> Path:
     """Write ``system`` as an SSP 1.0 archive.
 
     Parameters
@@ -486,3 +509,12 @@ def _read_ssd(path: Path, root, zf: zipfile.ZipFile, infos: dict, folder: Path,
         experiment = SSPExperiment(start, stop, step)
     system.check()
     return system, experiment
+
+
+def read_ssd_root(folder):
+    """The parsed ``SystemStructure.ssd`` of a folder written by :func:`import_ssp` (parsed by ``defusedxml``)."""
+    path = Path(folder) / _SSD
+    size = path.stat().st_size
+    if size > MAX_SSD_BYTES:
+        raise ValueError(f"{str(path)!r} has {size} bytes; at most {MAX_SSD_BYTES} are accepted")
+    return _parse_xml(path.read_bytes(), str(path))

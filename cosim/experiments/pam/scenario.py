@@ -23,7 +23,7 @@ from cosim.runtime.system import System
 from symbolic.pam2 import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, PAMArm
 
 __all__ = ["PID_GAINS", "CONTROLLERS", "PAMReference", "pam_reference", "feedforward", "PAMScenario", "scenario_d",
-           "pam_feedforward"]
+           "pam_feedforward", "wiring"]
 
 #: The joint PID of scenario d (V/rad, V/(rad s), V s/rad), picked on PAM2-A at h = 0.1 s from the grid
 #: Kp in {2, 5, 10}, Ki in {0, 5, 20}, Kd in {0, 0.2} by the tracking error of the PID alone.
@@ -132,6 +132,18 @@ def _system(path, reference: PAMReference, u_ff, gains: PIDGains | None, limits)
     pid = pid_block("pid", gains, reference.dt, limits, measured_units=_SENSOR_UNITS, output_unit=INPUT_UNITS[0])
     return System([ff, arm, pid], [("arm.y", "pid.y"), ("ff.y_ref", "pid.y_ref"), ("ff.u", "pid.u_ff"),
                                    ("pid.u", "arm.u")])
+
+
+def wiring(*, duration: float = 40.0):
+    """The system of scenario d's PID-alone run (the feedforward runs need an identified model),
+    its end time and macro step (s). The scenario runs it with ``method="jacobi"``."""
+    from fmus.models.pam2 import build_pam2_fmus
+
+    arm = PAMArm.default()
+    ref = pam_reference(arm, duration=duration)
+    path = build_pam2_fmus(fmi_versions=(2,))["PAM2_Plant_fmi2"]
+    u_ff = np.full_like(ref.u_ideal, _NEUTRAL)
+    return _system(path, ref, u_ff, PID_GAINS, arm.voltage_range), (len(ref.t) - 1) * ref.dt, ref.dt
 
 
 def pam_feedforward(out=None, *, progress: bool = True, duration: float = 40.0) -> dict:

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.experiments.pgk6.wiring import default_robot, pgk6_fmus, pgk6_ports, reference_source
+from cosim.experiments.pgk6.wiring import default_robot, pgk6_fmus, pgk6_ports, pick_trajectory, reference_source
 from cosim.io import atomic_output_dir, output_path, write_json, write_markdown
 from cosim.runtime.blocks import FMUBlock
 from cosim.runtime.system import System
 
-__all__ = ["inverse_dynamics_data"]
+__all__ = ["inverse_dynamics_data", "wiring"]
 
 NAME = "inverse-dynamics-data"
 
@@ -22,6 +22,17 @@ def _system(id_path, ref) -> System:
     """The wiring: the reference's pose, velocity and acceleration into the inverse-dynamics FMU."""
     inv = FMUBlock(id_path, "invdyn", ports=pgk6_ports("inverse_dynamics"))
     return System([ref, inv], [("ref.pose", "invdyn.pose"), ("ref.vel", "invdyn.vel"), ("ref.acc", "invdyn.acc")])
+
+
+def wiring(*, robot=None, trajectory: int = 0, fmi_version: int = 2) -> tuple[System, float, float]:
+    """The system of one run of scenario a (paper trajectory ``trajectory``), its end time and macro step (s)."""
+    from symbolic.pgk6.trajectories import paper_trajectories
+
+    robot = default_robot(robot)
+    traj = pick_trajectory(paper_trajectories(robot), trajectory, "trajectory")
+    _, id_path = pgk6_fmus(robot, fmi_version)
+    ref, t_end = reference_source(traj, None)
+    return _system(id_path, ref), t_end, float(traj.t[1] - traj.t[0])
 
 
 def inverse_dynamics_data(out=None, *, robot=None, trajectories=None, t_end=None, fmi_version: int = 2,

@@ -20,7 +20,7 @@ from cosim.experiments.pgk6.wiring import (closed_loop, computed_torque_feedforw
 from cosim.io import atomic_output_dir, new_figure, output_path, save_figure, write_json, write_markdown
 from cosim.runtime.results import tracking_rms
 
-__all__ = ["ControlOptions", "CONTROLLERS", "VARIANTS", "model_based_control"]
+__all__ = ["ControlOptions", "CONTROLLERS", "VARIANTS", "model_based_control", "wiring"]
 
 NAME = "model-based-control"
 CONTROLLERS = ("pd", "pd+computed-torque", "pd+narx", "pd+narx-poses")
@@ -49,6 +49,21 @@ class ControlOptions:
     feedback: str = "measured"
     noise_learning_rate: float = 0.05
     ident: IdentificationOptions = field(default_factory=IdentificationOptions)
+
+
+def wiring(*, robot=None, fmi_version: int = 2, options: ControlOptions | None = None):
+    """The system of scenario c's PD + computed-torque run (nominal variant, the test trajectory; the
+    NARX runs need an identification first), its end time and macro step (s)."""
+    from symbolic.pgk6.trajectories import paper_trajectories
+
+    opts = ControlOptions() if options is None else options
+    robot = default_robot(robot)
+    test = pick_trajectory(paper_trajectories(robot), opts.test, "test")
+    plant_path, id_path = pgk6_fmus(robot, fmi_version)
+    ref, t_end = reference_source(test, None)
+    ff = computed_torque_feedforward(id_path, float(robot.params.payload_mass))
+    return (closed_loop(plant_block(plant_path, test, robot.params.payload_mass), design_pd(robot, method=opts.method),
+                        ref, ff=ff), t_end, opts.h)
 
 
 def model_based_control(out=None, *, robot=None, t_end=None, fmi_version: int = 2,

@@ -20,7 +20,7 @@ from cosim.io.plots import PALETTE
 from symbolic.conventions import POSE_UNITS
 
 __all__ = ["IdentificationOptions", "signal_ranges", "identifier_block", "identify_in_loop", "identification_summary",
-           "online_identification"]
+           "online_identification", "wiring"]
 
 NAME = "online-identification"
 
@@ -112,6 +112,21 @@ def identification_summary(ident, opts: IdentificationOptions, h: float) -> dict
             "snr_med_last_pass_db": float(np.mean(snr_last)),
             "snr_over_time_db": _windowed_snr(tgt, est, window).tolist(), "snr_window_s": window * opts.rate * h,
             "diverged": bool(getattr(ident.estimator, "diverged_", False))}
+
+
+def wiring(*, robot=None, trajectory: int | None = None, fmi_version: int = 2,
+           options: IdentificationOptions | None = None, h: float = 1e-3):
+    """The system of one identification pass of scenario b, its end time and macro step (s)."""
+    from symbolic.pgk6.trajectories import TRAINING_INDEX, paper_trajectories
+
+    opts = IdentificationOptions() if options is None else options
+    robot = default_robot(robot)
+    traj = pick_trajectory(paper_trajectories(robot), TRAINING_INDEX if trajectory is None else trajectory,
+                           "trajectory")
+    plant_path, _ = pgk6_fmus(robot, fmi_version)
+    ref, t_end = reference_source(traj, None)
+    return (closed_loop(plant_block(plant_path, traj, robot.params.payload_mass), design_pd(robot), ref,
+                        ident=identifier_block(opts, traj)), t_end, h)
 
 
 def online_identification(out=None, *, robot=None, t_end=None, trajectory: int | None = None, fmi_version: int = 2,
