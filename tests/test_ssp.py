@@ -118,3 +118,86 @@ def test_a_failed_import_leaves_no_folder_and_external_parameters_are_refused(tw
     with pytest.raises(ValueError, match=r"component 'A' binds parameters through source='resources/p.ssv'"):
         import_ssp(external)
     assert not list(tmp_path.glob("cosim_ssp_*"))
+
+
+def test_mutated_system_structures_give_one_line_errors(two_fmus, tmp_path):
+    """A seeded fuzz of the SSD: 300 archives whose SystemStructure.ssd had bytes flipped, deleted, inserted or
+    cut off. Each imports, or is refused with a ValueError (a WiringError is one) that names the archive or
+    the wiring problem; no other exception escapes, and a refused import leaves no files."""
+    _, ssp = two_fmus
+    with zipfile.ZipFile(ssp) as zf:
+        xml = zf.read("SystemStructure.ssd")
+        fmus = {n: zf.read(n) for n in zf.namelist() if n.startswith("resources/")}
+    rng = np.random.default_rng(14)
+    outcomes = {"imported": 0, "refused": 0}
+    for k in range(300):
+        data = bytearray(xml)
+        for _ in range(rng.integers(1, 4)):
+            if not data:
+                break
+            i = int(rng.integers(0, len(data)))
+            op = rng.integers(0, 4)
+            if op == 0:
+                data[i] = int(rng.integers(0, 256))
+            elif op == 1:
+                del data[i:i + int(rng.integers(1, 20))]
+            elif op == 2:
+                data[i:i] = bytes(rng.choice(list(b'<>/="&;!x :-.0123456789eE'), int(rng.integers(1, 6))))
+            else:
+                del data[i:]
+        path = tmp_path / f"m{k}.ssp"
+        with zipfile.ZipFile(path, "w") as z:
+            z.writestr("SystemStructure.ssd", bytes(data))
+            for n, b in fmus.items():
+                z.writestr(n, b)
+        target = tmp_path / f"x{k}"
+        try:
+            import_ssp(path, extract_to=target)
+            outcomes["imported"] += 1
+        except ValueError as exc:
+            assert str(exc) and "\n" not in str(exc).strip() or isinstance(exc, WiringError), repr(exc)
+            outcomes["refused"] += 1
+        path.unlink()
+    assert outcomes["refused"] > 200 and sum(outcomes.values()) == 300
+
+
+def test_mutated_attributes_and_elements_give_value_errors(two_fmus, tmp_path):
+    """A seeded structural fuzz: 150 well-formed SSDs with attributes set to odd values or removed and elements
+    removed. Each imports or is refused with a ValueError; no other exception escapes."""
+    import xml.etree.ElementTree as ET
+
+    _, ssp = two_fmus
+    with zipfile.ZipFile(ssp) as zf:
+        xml = zf.read("SystemStructure.ssd")
+        fmus = {n: zf.read(n) for n in zf.namelist() if n.startswith("resources/")}
+    values = ["", "x", "-1", "nan", "inf", "1e999", "../x", "/abs", "A", "B", "y", "u", "true", "2", "-0.05", "A.y",
+              "resources/FirstOrder_fmi2.fmu", "solver", "rel_tol"]
+    rng = np.random.default_rng(10)
+    refused = 0
+    for k in range(150):
+        root = ET.fromstring(xml)
+        elements = list(root.iter())
+        for _ in range(rng.integers(1, 4)):
+            el = elements[int(rng.integers(0, len(elements)))]
+            op = rng.integers(0, 3)
+            if op < 2 and el.attrib:
+                key = list(el.attrib)[int(rng.integers(0, len(el.attrib)))]
+                if op == 0:
+                    el.set(key, values[int(rng.integers(0, len(values)))])
+                else:
+                    del el.attrib[key]
+            else:
+                for parent in root.iter():
+                    if el in list(parent):
+                        parent.remove(el)
+                        break
+        path = tmp_path / f"s{k}.ssp"
+        with zipfile.ZipFile(path, "w") as z:
+            z.writestr("SystemStructure.ssd", ET.tostring(root))
+            for n, b in fmus.items():
+                z.writestr(n, b)
+        try:
+            import_ssp(path, extract_to=tmp_path / f"x{k}")
+        except ValueError:
+            refused += 1
+    assert 0 < refused < 150

@@ -395,6 +395,8 @@ def _parse_xml(data: bytes, label: str):
         raise ValueError(f"{label}: refused XML ({type(exc).__name__}: {exc}); an SSD needs no DTD or entities") from None
     except ET.ParseError as exc:
         raise ValueError(f"{label}: not well-formed XML: {exc}") from None
+    except LookupError as exc:  # the XML declaration names an encoding Python does not know
+        raise ValueError(f"{label}: {exc}") from None
 
 
 def _write_inside(folder: Path, name: str, chunks) -> Path:
