@@ -186,3 +186,26 @@ def test_run_errors_are_one_line(tmp_path, capsys, feedthrough_ssp):
         assert main(["ssp", "run", *args, "--out", str(tmp_path / "o")]) == 2, args
         assert message in capsys.readouterr().err, args
     assert not (tmp_path / "o").exists()
+
+
+def test_a_value_the_fmu_refuses_is_an_error_in_every_engine(tmp_path, capsys):
+    """The FMU refuses a = -200 (its range is [-100, 100]): our master stops at setup; Ecos, which ignores the
+    status of the values it sets, is caught by reading them back; libcosim, whose C++ exception aborts its
+    process, runs in a child, and the error names the engine and the reason."""
+    src = _system_file(tmp_path, f"""
+        from cosim.runtime.blocks import FMUBlock
+        from cosim.runtime.system import System
+        STOP_TIME, STEP_SIZE = 0.5, 0.1
+        SYSTEM = System([FMUBlock({str(build_fmu(first_order(), 2, golden=False))!r}, "A",
+                                  parameters={{"a": -200.0}})])
+        """)
+    assert main(["ssp", "export", str(src), "--out", str(tmp_path / "bad.ssp")]) == 0
+    expected = {"cosim": "variable a = -200 is outside its range [-100, 100]",
+                "ecos": "Ecos did not apply A.a = -200.0",
+                "libcosim": "libcosim crashed (SIGABRT)"}
+    for engine, message in expected.items():
+        capsys.readouterr()
+        assert main(["ssp", "run", str(tmp_path / "bad.ssp"), "--engine", engine, "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()

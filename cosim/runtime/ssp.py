@@ -14,6 +14,8 @@ and returns the :class:`~cosim.runtime.system.System` (scalar ports), the experi
 An archive is untrusted input: unsafe member names, links, device entries and archives over the
 documented limits (:data:`MAX_MEMBERS`, :data:`MAX_BYTES`, :data:`MAX_SSD_BYTES`) are refused
 before anything is written, members are streamed to disk, and the XML is parsed by ``defusedxml``.
+:func:`fmu_only` takes the part of a system that SSP can hold. Running a file in this master, Ecos or
+libcosim is :func:`cosim.runtime.engines.run_ssp`.
 """
 
 from __future__ import annotations
@@ -52,10 +54,11 @@ for _p, _u in NS.items():
 
 
 def engine_environment(env=None) -> dict:
-    """The environment in which to run an independent SSP engine (Ecos, libcosim) in a subprocess.
+    """The environment for a subprocess that runs a plain ``import ecospy`` (kept for such scripts).
 
     Ecos (ecospy) links oneTBB (``libtbb.so.12``). Where the system has none, the library of PyPI's
-    ``tbb`` package in this environment's ``lib`` folder is put on the library path.
+    ``tbb`` package in this environment's ``lib`` folder is put on the library path. Code that can
+    call :func:`cosim.runtime.engines.import_ecospy` instead needs no library path at all.
     """
     env = dict(os.environ if env is None else env)
     lib = os.path.join(sys.prefix, "lib")
