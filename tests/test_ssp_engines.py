@@ -22,9 +22,7 @@ A, B, K = -1.0, 2.0, -0.5  # x' = A x + B u, and the gain block's y = K u (c = 0
 
 
 def _cosim_run(ssp, tmp_path, *args) -> Results:
-    out = tmp_path / "run_cosim"
-    assert main(["ssp", "run", str(ssp), "--out", str(out), *args]) == 0
-    return Results.from_csv(out / "results.csv")
+    return cli_run(ssp, "cosim", tmp_path, *args)
 
 
 @pytest.fixture(scope="module")
