@@ -28,6 +28,12 @@ SSD = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
+EXTERNAL_ENTITY_MD = b"""<?xml version="1.0"?>
+<!DOCTYPE m [<!ENTITY xxe SYSTEM "file:///etc/passwd">]>
+<fmiModelDescription fmiVersion="2.0" modelName="&xxe;"/>
+"""
+
+
 def _tree(folder: Path) -> dict[str, bytes]:
     """Every file under ``folder`` with its bytes (links as their target), to compare before / after."""
     out = {}
@@ -240,6 +246,28 @@ def test_an_fmu_inside_is_held_to_the_same_limits(tmp_path):
         import_ssp(_archive(tmp_path / "notzip.ssp", [("resources/A.fmu", b"plain bytes")]), extract_to=tmp_path / "t3")
 
 
+def _fmu_bytes(members: dict[str, bytes]) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("members, message", [
+    ({"binaries/linux64/x.so": b"x"}, r"is not an FMU \(no modelDescription\.xml\)"),
+    ({"modelDescription.xml": EXTERNAL_ENTITY_MD}, r"A\.fmu:modelDescription\.xml: refused XML \(DTDForbidden"),
+    ({"modelDescription.xml": b"<fmiModelDescription>" + b" " * 3000 + b"</fmiModelDescription>"},
+     r"modelDescription\.xml declares 3043 bytes; at most 2000 are accepted"),
+])
+def test_an_fmu_model_description_is_checked_before_the_fmu_is_loaded(tmp_path, members, message):
+    """The FMU loader (fmpy, lxml) parses modelDescription.xml whole: it is first held to the XML limit and
+    parsed by defusedxml, so an entity or a DTD there is refused too."""
+    ssp = _archive(tmp_path / "md.ssp", [("resources/A.fmu", _fmu_bytes(members))])
+    with pytest.raises(ValueError, match=message):
+        import_ssp(ssp, extract_to=tmp_path / "t", max_xml_bytes=2000)
+
+
 MEMORY_SCRIPT = """
 import resource, sys, zipfile
 from cosim.runtime.ssp import import_ssp
@@ -303,7 +331,7 @@ def test_malformed_and_oversized_ssd_get_one_line_errors(tmp_path):
     with zipfile.ZipFile(tmp_path / "big.ssp", "w", zipfile.ZIP_DEFLATED) as zf:
         zf.writestr("SystemStructure.ssd", SSD.format(source="x") + " " * 2000)
     with pytest.raises(ValueError, match=r"SystemStructure\.ssd declares \d+ bytes; at most 1000 are accepted"):
-        import_ssp(tmp_path / "big.ssp", extract_to=tmp_path / "t", max_ssd_bytes=1000)
+        import_ssp(tmp_path / "big.ssp", extract_to=tmp_path / "t", max_xml_bytes=1000)
     with zipfile.ZipFile(tmp_path / "root.ssp", "w") as zf:
         zf.writestr("SystemStructure.ssd", "<html/>")
     with pytest.raises(ValueError, match="is not an SSP 1.0 SystemStructureDescription"):

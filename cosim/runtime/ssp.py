@@ -12,7 +12,7 @@ Import (:func:`import_ssp`) reads such a file (or any SSP 1.0 file whose compone
 whose parameters are inline values), extracts the ``SystemStructure.ssd`` and the FMUs to a folder
 and returns the :class:`~cosim.runtime.system.System` (scalar ports), the experiment and the folder.
 An archive is untrusted input: unsafe member names, links, device entries and archives over the
-documented limits (:data:`MAX_MEMBERS`, :data:`MAX_BYTES`, :data:`MAX_SSD_BYTES`) are refused
+documented limits (:data:`MAX_MEMBERS`, :data:`MAX_BYTES`, :data:`MAX_XML_BYTES`) are refused
 before anything is written, members are streamed to disk, and the XML is parsed by ``defusedxml``.
 :func:`fmu_only` takes the part of a system that SSP can hold. Running a file in this master, Ecos or
 libcosim is :func:`cosim.runtime.engines.run_ssp`.
@@ -38,7 +38,7 @@ from defusedxml import DefusedXmlException
 from cosim.runtime.blocks import FMUBlock
 from cosim.runtime.system import System
 
-__all__ = ["export_ssp", "import_ssp", "SSPExperiment", "NS", "MAX_MEMBERS", "MAX_BYTES", "MAX_SSD_BYTES",
+__all__ = ["export_ssp", "import_ssp", "SSPExperiment", "NS", "MAX_MEMBERS", "MAX_BYTES", "MAX_XML_BYTES",
            "fmu_only", "read_ssd_root", "engine_environment", "DEFAULT_PARAMETER_SET"]
 
 NS = {
@@ -245,17 +245,18 @@ def export_ssp(system: System, path, *, name: str = "system", start_time: float 
 # -- import -----------------------------------------------------------------------------------------
 #: Limits of :func:`import_ssp` (each one a keyword argument that overrides it): at most ``MAX_MEMBERS``
 #: archive members, at most ``MAX_BYTES`` uncompressed bytes in all (declared by the archive, and
-#: counted again while reading), at most ``MAX_SSD_BYTES`` for the ``SystemStructure.ssd`` that is
-#: parsed in memory. The FMUs inside are zip archives too and are held to the same limits.
+#: counted again while reading), at most ``MAX_XML_BYTES`` for each XML file parsed in memory (the
+#: ``SystemStructure.ssd`` and each FMU's ``modelDescription.xml``). The FMUs inside are zip archives
+#: too and are held to the same limits.
 MAX_MEMBERS = 1000
 MAX_BYTES = 1 << 30
-MAX_SSD_BYTES = 16 << 20
+MAX_XML_BYTES = 64 << 20
 _CHUNK = 1 << 20  # bytes read and written at a time: the memory an extraction needs, whatever the member size
 _SSD = "SystemStructure.ssd"
 
 
 def import_ssp(path, *, extract_to=None, max_members: int = MAX_MEMBERS, max_bytes: int = MAX_BYTES,
-               max_ssd_bytes: int = MAX_SSD_BYTES) -> tuple[System, SSPExperiment, Path]:
+               max_xml_bytes: int = MAX_XML_BYTES) -> tuple[System, SSPExperiment, Path]:
     """Read an SSP 1.0 archive into a :class:`~cosim.runtime.system.System` of FMU blocks.
 
     The archive is untrusted input. Before anything is written, it is refused (``ValueError``
@@ -266,8 +267,9 @@ def import_ssp(path, *, extract_to=None, max_members: int = MAX_MEMBERS, max_byt
     each FMU inside (an FMU is a zip archive too) and to the ``source`` of each component. Members
     are streamed to disk in 1 MiB chunks, counting the bytes actually read against the declared
     size and the limit, so memory stays bounded whatever the archive holds. The
-    ``SystemStructure.ssd`` (at most ``max_ssd_bytes``) is parsed with ``defusedxml``: a DTD, an
-    entity declaration or an external reference is refused.
+    ``SystemStructure.ssd`` and each FMU's ``modelDescription.xml`` (at most ``max_xml_bytes``
+    each) are parsed with ``defusedxml``: a DTD, an entity declaration or an external reference
+    is refused.
 
     Parameters
     ----------
@@ -276,9 +278,9 @@ def import_ssp(path, *, extract_to=None, max_members: int = MAX_MEMBERS, max_byt
     extract_to : path-like, optional
         Folder for the FMUs (default: a new temporary folder, returned so the caller can
         remove it). Nothing is written outside it.
-    max_members, max_bytes, max_ssd_bytes : int
+    max_members, max_bytes, max_xml_bytes : int
         Limits (count, bytes); the defaults are :data:`MAX_MEMBERS`, :data:`MAX_BYTES` and
-        :data:`MAX_SSD_BYTES`.
+        :data:`MAX_XML_BYTES`.
 
     Returns
     -------
@@ -297,11 +299,11 @@ def import_ssp(path, *, extract_to=None, max_members: int = MAX_MEMBERS, max_byt
     except (zipfile.BadZipFile, OSError) as exc:
         raise ValueError(f"{str(path)!r} is not an SSP archive (not a zip file: {exc})") from None
     with zf:
-        limits = _Limits(max_members, max_bytes)
+        limits = _Limits(max_members, max_bytes, max_xml_bytes)
         infos = _checked_members(zf, str(path), limits)
         if _SSD not in infos:
             raise ValueError(f"{str(path)!r} has no {_SSD}")
-        ssd = _read_ssd_bytes(zf, infos[_SSD], str(path), max_ssd_bytes)
+        ssd = _read_xml(zf, infos[_SSD], str(path), max_xml_bytes)
         root = _parse_xml(ssd, f"{path}:{_SSD}")
         created = extract_to is None
         folder = Path(tempfile.mkdtemp(prefix="cosim_ssp_")) if created else Path(extract_to)
@@ -318,10 +320,11 @@ def import_ssp(path, *, extract_to=None, max_members: int = MAX_MEMBERS, max_byt
 
 @dataclass
 class _Limits:
-    """What an import may still read: members per archive, and uncompressed bytes left (all archives)."""
+    """What an import may still read: members per archive, uncompressed bytes left (all archives), bytes per XML file."""
 
     members: int
     bytes_left: int
+    xml_bytes: int
 
 
 def _unsafe_name(name: str) -> str | None:
@@ -384,10 +387,12 @@ def _chunks(zf: zipfile.ZipFile, info: zipfile.ZipInfo, label: str, limits: _Lim
     limits.bytes_left -= read
 
 
-def _read_ssd_bytes(zf, info, label: str, max_ssd_bytes: int) -> bytes:
-    if info.file_size > max_ssd_bytes:
-        raise ValueError(f"{label!r}: {_SSD} declares {info.file_size} bytes; at most {max_ssd_bytes} are accepted")
-    return b"".join(_chunks(zf, info, label, _Limits(0, max_ssd_bytes)))
+def _read_xml(zf, info, label: str, max_xml_bytes: int) -> bytes:
+    """The bytes of an XML member, which is parsed in memory: at most ``max_xml_bytes``."""
+    if info.file_size > max_xml_bytes:
+        raise ValueError(f"{label!r}: {info.filename} declares {info.file_size} bytes; at most {max_xml_bytes} "
+                         "are accepted")
+    return b"".join(_chunks(zf, info, label, _Limits(0, max_xml_bytes, max_xml_bytes)))
 
 
 def _parse_xml(data: bytes, label: str):
@@ -433,9 +438,15 @@ def _extract_fmu(zf, info, label: str, folder: Path, limits: _Limits) -> Path:
     if info.is_dir():
         raise ValueError(f"{label!r}: {info.filename!r} is a folder, not an FMU")
     target = _write_inside(folder, info.filename, _chunks(zf, info, label, limits))
+    inner_label = f"{label}:{info.filename}"
     try:
         with zipfile.ZipFile(target) as inner:
-            members = _checked_members(inner, f"{label}:{info.filename}", limits)
+            members = _checked_members(inner, inner_label, limits)
+            if "modelDescription.xml" not in members:
+                raise ValueError(f"{label!r}: {info.filename!r} is not an FMU (no modelDescription.xml)")
+            # parsed here by defusedxml first: the FMU loader parses it again, with fewer safeguards
+            md = _read_xml(inner, members["modelDescription.xml"], inner_label, limits.xml_bytes)
+            _parse_xml(md, f"{inner_label}:modelDescription.xml")
     except zipfile.BadZipFile as exc:
         raise ValueError(f"{label!r}: {info.filename!r} is not an FMU (not a zip file: {exc})") from None
     # the FMU is unpacked again when it is loaded: its contents count against what the import may write
@@ -520,6 +531,6 @@ def read_ssd_root(folder):
     """The parsed ``SystemStructure.ssd`` of a folder written by :func:`import_ssp` (parsed by ``defusedxml``)."""
     path = Path(folder) / _SSD
     size = path.stat().st_size
-    if size > MAX_SSD_BYTES:
-        raise ValueError(f"{str(path)!r} has {size} bytes; at most {MAX_SSD_BYTES} are accepted")
+    if size > MAX_XML_BYTES:
+        raise ValueError(f"{str(path)!r} has {size} bytes; at most {MAX_XML_BYTES} are accepted")
     return _parse_xml(path.read_bytes(), str(path))
