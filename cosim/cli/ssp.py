@@ -7,7 +7,6 @@ may also define ``STOP_TIME`` and ``STEP_SIZE`` (s), the experiment written into
 
 from __future__ import annotations
 
-import argparse
 import json
 import runpy
 from pathlib import Path
@@ -24,7 +23,6 @@ def add_parser(subparsers) -> None:
 
     export = sub.add_parser(
         "export", help="write a system (a Python file) or a shipped scenario's FMU wiring as an .ssp archive",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Export SYSTEM.py (defining system() or SYSTEM, optionally STOP_TIME and STEP_SIZE) or the "
                     "FMU-only part of a scenario's wiring. SSP holds FMU components only: a scenario's other "
                     "blocks are left out and named, and the FMU inputs they fed keep their start values; a "
@@ -38,16 +36,15 @@ def add_parser(subparsers) -> None:
     export.add_argument("--stop-time", type=float, default=None, help="stop time in s (default: the system's)")
     export.add_argument("--step", type=float, default=None, help="macro step in s (default: the system's)")
     export.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
-                        help="FMI version of a 6-PGK scenario's FMUs")
+                        help="FMI version of a 6-PGK scenario's FMUs (default 2)")
     export.set_defaults(func=_export)
 
     run = sub.add_parser(
         "run", help="run an .ssp file in this master, Ecos or libcosim; results as CSV",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Run an SSP file (checked and unpacked first) and write every Real and Integer output of "
                     "every component to DIR/results.csv, with DIR/summary.json.")
     run.add_argument("ssp", type=Path, help="the .ssp file")
-    run.add_argument("--engine", choices=ENGINES, default="cosim", help="co-simulation engine")
+    run.add_argument("--engine", choices=ENGINES, default="cosim", help="co-simulation engine (default cosim, this toolkit's master)")
     run.add_argument("--out", type=Path, default=None, help="output folder (default: out/ssp-<file stem>-<engine>)")
     run.add_argument("--t-end", type=float, default=None, help="end time in s (default: the file's stop time)")
     run.add_argument("--step", type=float, default=None, help="macro step in s (default: the file's)")

@@ -169,7 +169,12 @@ def _in_child(spec: dict, folder: Path, label: str) -> tuple[np.ndarray, float]:
     spec["result"] = str(folder / f".{spec['engine']}_rows.npy")
     spec_path = folder / f".{spec['engine']}_spec.json"
     spec_path.write_text(json.dumps(spec))
-    proc = subprocess.run([sys.executable, str(_WORKER), str(spec_path)], capture_output=True, text=True)
+    try:
+        proc = subprocess.run([sys.executable, str(_WORKER), str(spec_path)], capture_output=True, text=True)
+        rows = np.load(spec["result"]) if proc.returncode == 0 else None
+    finally:  # the folder may be the caller's (extract_to): leave only what import_ssp put there
+        spec_path.unlink(missing_ok=True)
+        Path(spec["result"]).unlink(missing_ok=True)
     if proc.returncode != 0:
         lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
         errors = [ln[len("ERROR "):] for ln in lines if ln.startswith("ERROR ")]
@@ -179,5 +184,4 @@ def _in_child(spec: dict, folder: Path, label: str) -> tuple[np.ndarray, float]:
             why = f"failed (exit status {proc.returncode})"
         detail = errors[-1] if errors else (lines[-1] if lines else "no message")
         raise RuntimeError(f"{spec['engine']} {why} on {label!r}: {detail}")
-    rows = np.load(spec["result"])
     return rows, float(json.loads(proc.stdout.strip().splitlines()[-1])["wall_time_s"])
