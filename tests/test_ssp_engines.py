@@ -207,3 +207,17 @@ def test_a_value_the_fmu_refuses_is_an_error_in_every_engine(tmp_path, capsys):
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1, err
     assert not (tmp_path / "o").exists()
+
+
+def test_import_ecospy_needs_no_library_path():
+    """In a fresh interpreter with no LD_LIBRARY_PATH, import_ecospy loads oneTBB (from PyPI's tbb package
+    where the system has none) and returns a working ecospy."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "LD_LIBRARY_PATH"}
+    code = ("from cosim.runtime._engine_worker import import_ecospy; e = import_ecospy(); "
+            "print(e.EcosSimulationStructure.__name__)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0 and proc.stdout.strip() == "EcosSimulationStructure", proc.stderr[-2000:]
