@@ -160,6 +160,17 @@ def test_a_link_planted_in_the_target_folder_is_not_followed(sandbox, tmp_path):
     assert _tree(tmp_path / "sandbox" / "outside") == check_ == {}
 
 
+def test_files_and_folders_in_the_way_are_named(tmp_path):
+    ssp = _archive(tmp_path / "ok.ssp", [("resources/A.fmu", b"x")])
+    (tmp_path / "t1").mkdir()
+    (tmp_path / "t1" / "resources").write_text("a file")
+    with pytest.raises(ValueError, match="needs the folder .*resources, which is a file"):
+        import_ssp(ssp, extract_to=tmp_path / "t1")
+    (tmp_path / "t2" / "resources" / "A.fmu").mkdir(parents=True)
+    with pytest.raises(ValueError, match="would replace the folder .*A.fmu"):
+        import_ssp(ssp, extract_to=tmp_path / "t2")
+
+
 def test_too_many_members_are_refused(tmp_path):
     ssp = _archive(tmp_path / "many.ssp", [(f"m{i}", b"") for i in range(MAX_MEMBERS)])
     with pytest.raises(ValueError, match=f"has {MAX_MEMBERS + 1} members; at most {MAX_MEMBERS} are accepted"):

@@ -420,7 +420,11 @@ def _write_inside(folder: Path, name: str, chunks) -> Path:
         parent = parent / part
         if parent.is_symlink():
             raise ValueError(f"{name!r} would be written through the symbolic link {parent}; refused")
+        if parent.exists() and not parent.is_dir():
+            raise ValueError(f"{name!r} needs the folder {parent}, which is a file")
         parent.mkdir(exist_ok=True)
+    if target.is_dir() and not target.is_symlink():
+        raise ValueError(f"{name!r} would replace the folder {target}")
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".ssp_", suffix=".part")
     try:
         with os.fdopen(fd, "wb") as fh:
