@@ -169,6 +169,9 @@ def test_files_and_folders_in_the_way_are_named(tmp_path):
     (tmp_path / "t2" / "resources" / "A.fmu").mkdir(parents=True)
     with pytest.raises(ValueError, match="would replace the folder .*A.fmu"):
         import_ssp(ssp, extract_to=tmp_path / "t2")
+    (tmp_path / "t3").write_text("a file")
+    with pytest.raises(ValueError, match="extract_to .*t3' is a file, not a folder"):
+        import_ssp(ssp, extract_to=tmp_path / "t3")
 
 
 def test_too_many_members_are_refused(tmp_path):

@@ -307,6 +307,8 @@ def import_ssp(path, *, extract_to=None, max_members: int = MAX_MEMBERS, max_byt
         root = _parse_xml(ssd, f"{path}:{_SSD}")
         created = extract_to is None
         folder = Path(tempfile.mkdtemp(prefix="cosim_ssp_")) if created else Path(extract_to)
+        if folder.exists() and not folder.is_dir():
+            raise ValueError(f"extract_to {str(folder)!r} is a file, not a folder")
         try:
             folder.mkdir(parents=True, exist_ok=True)
             system, experiment = _read_ssd(path, root, zf, infos, folder, limits)
