@@ -56,6 +56,9 @@ def test_export_refuses_python_blocks_and_import_refuses_bad_files(tmp_path):
     py = PythonBlock("ctrl", outfcn=lambda t, x, u, p: u, inputs=["u"], outputs=["y"])
     with pytest.raises(ValueError, match=r"no SSP form: \['ctrl \(PythonBlock\)'\]"):
         export_ssp(System([py]), tmp_path / "x.ssp")
+    (tmp_path / "folder.ssp").mkdir()
+    with pytest.raises(ValueError, match="is a folder; give the .ssp file to write"):
+        export_ssp(System([]), tmp_path / "folder.ssp")
     with pytest.raises(FileNotFoundError, match="does not exist"):
         import_ssp(tmp_path / "missing.ssp")
     (tmp_path / "bad.ssp").write_text("not a zip")

@@ -234,11 +234,20 @@ def export_ssp(system: System, path, *, name: str = "system", start_time: float 
         ann = ET.SubElement(ET.SubElement(exp, _q("ssd", "Annotations")), _q("ssc", "Annotation"), {"type": _ANNOTATION})
         ET.SubElement(ann, "Experiment", {"stepSize": repr(float(step_size))})
     xml = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+    if path.is_dir():
+        raise ValueError(f"SSP export: {str(path)!r} is a folder; give the .ssp file to write")
     path.parent.mkdir(parents=True, exist_ok=True)
-    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr("SystemStructure.ssd", xml)
-        for fname, src in resources.items():
-            zf.write(src, f"resources/{fname}")
+    # all or nothing: the archive is written beside its target and renamed into place
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("SystemStructure.ssd", xml)
+            for fname, src in resources.items():
+                zf.write(src, f"resources/{fname}")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return path
 
 
