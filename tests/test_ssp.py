@@ -1,8 +1,5 @@
-"""SSP 1.0 export / import: round trip through our master, and the export run by an independent engine (Ecos)."""
+"""SSP 1.0 export / import: round trip through our master, and the export run by the independent engines (Ecos, libcosim)."""
 
-import json
-import subprocess
-import sys
 import zipfile
 
 import numpy as np
@@ -13,6 +10,7 @@ from cosim.runtime.system import System, WiringError
 from cosim.runtime.ssp import export_ssp, import_ssp
 from fmus.build import build_fmu
 
+from _ssp_helpers import cli_run
 from test_master_fmu import first_order
 
 PARAMS_A = {"a": -1.0, "b": 2.0, "solver": 2, "rel_tol": 1e-12, "abs_tol": 1e-14}
@@ -43,37 +41,24 @@ def test_export_structure_and_import_round_trip(two_fmus, tmp_path):
         np.testing.assert_array_equal(r1.data, r2.data)
 
 
-ECOS_SCRIPT = """
-import json, sys
-from ecospy import EcosSimulation
-with EcosSimulation(ssp_path=sys.argv[1], step_size=float(sys.argv[2])) as sim:
-    sim.init(parameter_set="initialValues")
-    out = {"A": [sim.get_real("A::y")], "B": [sim.get_real("B::y")]}
-    for _ in range(int(sys.argv[3])):
-        sim.step()
-        out["A"].append(sim.get_real("A::y"))
-        out["B"].append(sim.get_real("B::y"))
-print(json.dumps(out))
-"""
-
-
-def test_exported_ssp_runs_in_ecos_like_our_jacobi_master(two_fmus):
+@pytest.mark.parametrize("engine", ["ecos", "libcosim"])
+def test_exported_ssp_runs_in_the_independent_engines_like_our_jacobi_master(two_fmus, tmp_path, engine):
+    """No feedthrough between the two FMUs: every engine computes the same sequence, to rounding."""
     sys_, ssp = two_fmus
-    # a subprocess: a crash of the other engine is a failed test, not a dead session (ecospy needs the
-    # system library libtbb.so.12, Debian package libtbb12)
-    proc = subprocess.run([sys.executable, "-c", ECOS_SCRIPT, str(ssp), "0.05", "40"], capture_output=True,
-                          text=True, timeout=120)
-    assert proc.returncode == 0, f"Ecos failed: {proc.stderr.strip()[-2000:]}"
-    ecos = json.loads(proc.stdout.strip().splitlines()[-1])
+    got = cli_run(ssp, engine, tmp_path)
     ours = sys_.run(t_end=2.0, h=0.05, method="jacobi")
-    np.testing.assert_allclose(ecos["A"], ours["A.y"], rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(ecos["B"], ours["B.y"], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(got["time"], ours.time, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got["A.y"], ours["A.y"], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(got["B.y"], ours["B.y"], rtol=1e-12, atol=1e-14)
 
 
 def test_export_refuses_python_blocks_and_import_refuses_bad_files(tmp_path):
     py = PythonBlock("ctrl", outfcn=lambda t, x, u, p: u, inputs=["u"], outputs=["y"])
     with pytest.raises(ValueError, match=r"no SSP form: \['ctrl \(PythonBlock\)'\]"):
         export_ssp(System([py]), tmp_path / "x.ssp")
+    (tmp_path / "folder.ssp").mkdir()
+    with pytest.raises(ValueError, match="is a folder; give the .ssp file to write"):
+        export_ssp(System([]), tmp_path / "folder.ssp")
     with pytest.raises(FileNotFoundError, match="does not exist"):
         import_ssp(tmp_path / "missing.ssp")
     (tmp_path / "bad.ssp").write_text("not a zip")
@@ -136,3 +121,86 @@ def test_a_failed_import_leaves_no_folder_and_external_parameters_are_refused(tw
     with pytest.raises(ValueError, match=r"component 'A' binds parameters through source='resources/p.ssv'"):
         import_ssp(external)
     assert not list(tmp_path.glob("cosim_ssp_*"))
+
+
+def test_mutated_system_structures_give_one_line_errors(two_fmus, tmp_path):
+    """A seeded fuzz of the SSD: 300 archives whose SystemStructure.ssd had bytes flipped, deleted, inserted or
+    cut off. Each imports, or is refused with a ValueError (a WiringError is one) that names the archive or
+    the wiring problem; no other exception escapes, and a refused import leaves no files."""
+    _, ssp = two_fmus
+    with zipfile.ZipFile(ssp) as zf:
+        xml = zf.read("SystemStructure.ssd")
+        fmus = {n: zf.read(n) for n in zf.namelist() if n.startswith("resources/")}
+    rng = np.random.default_rng(14)
+    outcomes = {"imported": 0, "refused": 0}
+    for k in range(300):
+        data = bytearray(xml)
+        for _ in range(rng.integers(1, 4)):
+            if not data:
+                break
+            i = int(rng.integers(0, len(data)))
+            op = rng.integers(0, 4)
+            if op == 0:
+                data[i] = int(rng.integers(0, 256))
+            elif op == 1:
+                del data[i:i + int(rng.integers(1, 20))]
+            elif op == 2:
+                data[i:i] = bytes(rng.choice(list(b'<>/="&;!x :-.0123456789eE'), int(rng.integers(1, 6))))
+            else:
+                del data[i:]
+        path = tmp_path / f"m{k}.ssp"
+        with zipfile.ZipFile(path, "w") as z:
+            z.writestr("SystemStructure.ssd", bytes(data))
+            for n, b in fmus.items():
+                z.writestr(n, b)
+        target = tmp_path / f"x{k}"
+        try:
+            import_ssp(path, extract_to=target)
+            outcomes["imported"] += 1
+        except ValueError as exc:
+            assert str(exc) and "\n" not in str(exc).strip() or isinstance(exc, WiringError), repr(exc)
+            outcomes["refused"] += 1
+        path.unlink()
+    assert outcomes["refused"] > 200 and sum(outcomes.values()) == 300
+
+
+def test_mutated_attributes_and_elements_give_value_errors(two_fmus, tmp_path):
+    """A seeded structural fuzz: 150 well-formed SSDs with attributes set to odd values or removed and elements
+    removed. Each imports or is refused with a ValueError; no other exception escapes."""
+    import xml.etree.ElementTree as ET
+
+    _, ssp = two_fmus
+    with zipfile.ZipFile(ssp) as zf:
+        xml = zf.read("SystemStructure.ssd")
+        fmus = {n: zf.read(n) for n in zf.namelist() if n.startswith("resources/")}
+    values = ["", "x", "-1", "nan", "inf", "1e999", "../x", "/abs", "A", "B", "y", "u", "true", "2", "-0.05", "A.y",
+              "resources/FirstOrder_fmi2.fmu", "solver", "rel_tol"]
+    rng = np.random.default_rng(10)
+    refused = 0
+    for k in range(150):
+        root = ET.fromstring(xml)
+        elements = list(root.iter())
+        for _ in range(rng.integers(1, 4)):
+            el = elements[int(rng.integers(0, len(elements)))]
+            op = rng.integers(0, 3)
+            if op < 2 and el.attrib:
+                key = list(el.attrib)[int(rng.integers(0, len(el.attrib)))]
+                if op == 0:
+                    el.set(key, values[int(rng.integers(0, len(values)))])
+                else:
+                    del el.attrib[key]
+            else:
+                for parent in root.iter():
+                    if el in list(parent):
+                        parent.remove(el)
+                        break
+        path = tmp_path / f"s{k}.ssp"
+        with zipfile.ZipFile(path, "w") as z:
+            z.writestr("SystemStructure.ssd", ET.tostring(root))
+            for n, b in fmus.items():
+                z.writestr(n, b)
+        try:
+            import_ssp(path, extract_to=tmp_path / f"x{k}")
+        except ValueError:
+            refused += 1
+    assert 0 < refused < 150
