@@ -7,46 +7,65 @@
 2. the variable table becomes ``model_config.h`` (value-reference layout and tables);
 3. the shared glue ``fmus/c/fmi2_glue.c`` and ``fmi3_glue.c`` (which include ``fmu_core.c``) are
    compiled with the generated C into one library by :func:`fmus.codegen.compiled_library` (the one
-   compile function and library cache) with ``-Wall -Wextra -Werror -fvisibility=hidden`` (only
-   the FMI functions are exported), against the FMI headers shipped by fmpy (``fmpy/c-code``);
-4. :mod:`fmus.package` zips it with ``modelDescription.xml``, ``sources/`` and ``documentation/``,
-   and writes the golden reference CSV.
+   compile function and library cache) for the portable target (an explicit baseline ISA, never
+   ``-march=native``) with ``-Wall -Wextra -Werror -fvisibility=hidden`` (only the FMI functions
+   are exported), against the FMI headers shipped by fmpy (``fmpy/c-code``); with ``win64=True``
+   the same sources are cross-compiled for Windows by mingw-w64 as well;
+4. :mod:`fmus.package` zips it with ``modelDescription.xml``, ``sources/`` (and their build
+   description, so that any importer can rebuild the binary) and ``documentation/``, and writes
+   the golden reference CSV.
 
-FMUs are cached in ``fmus.codegen.cache_dir()/fmu/<name>-<hash>/`` under a hash of the generated
-C, the glue sources, both model descriptions, the documentation and the CasADi version; the FMI
-token (``guid`` / ``instantiationToken``) is derived from it. A folder is built under a lock, so
-parallel test workers build each model once, and every file is renamed into place, so nobody sees
-a partial FMU. Next to each FMU lies ``<name>_fmi<v>_ref.csv``, the golden run also packed as
-``documentation/reference.csv`` (see :mod:`fmus.package`).
+FMUs are cached in the verified build cache (:mod:`fmus.cache`) under
+``cache_dir()/fmu/<name>-<hash>/``, keyed by a hash of the generated C, the glue sources, the
+compilers and their flags, both model descriptions, the documentation and the CasADi version;
+the FMI token (``guid`` / ``instantiationToken``) is derived from it. Each artefact is written
+under a temporary name and renamed into place, and is used only when its digest matches the
+entry's manifest: a damaged cached FMU, library or CSV is rebuilt, and parallel builders (test
+workers, several ``cosim`` commands) build each model once. Next to each FMU lies
+``<name>_fmi<v>_ref.csv``, the golden run also packed as ``documentation/reference.csv`` (see
+:mod:`fmus.package`).
+
+Every stage that takes time (C generation, compilation, the golden run, packing) logs one line
+on the ``fmus.*`` loggers at INFO level; nothing is printed.
 
 The 6-PGK FMUs: :func:`fmus.models.pgk6.build_pgk6_fmus`.
 """
 
 from __future__ import annotations
 
+import logging
+import os
 import shutil
-import zipfile
+import tempfile
 from pathlib import Path
 
 import casadi as ca
 
-from fmus.codegen import cache_dir, compiled_library, content_hash, file_lock, generate_sources
+from fmus.cache import CacheEntry, content_hash
+from fmus.codegen import BASELINE_ISA, compiled_library, cross_compiler, generate_sources, toolchain
 from fmus.model import FmuModel
 from fmus.model_description import model_description_xml
-from fmus.package import documentation_html, platform_folder, reference_csv, write_atomically, write_fmu
+from fmus.package import (SOURCE_UNITS, build_description_xml, documentation_html, platform_folder,
+                          reference_csv, write_fmu)
 
-__all__ = ["build_fmu", "build_fmus", "fmi_headers_dir", "C_FLAGS", "platform_folder"]
+__all__ = ["build_fmu", "build_fmus", "fmi_headers_dir", "output_folder", "C_FLAGS", "platform_folder"]
+
+log = logging.getLogger("fmus.build")
 
 C_FLAGS = ("-Wall", "-Wextra", "-Werror", "-fvisibility=hidden", "-DCASADI_SYMBOL_EXPORT=")
+# mingw-w64: PE symbols are exported by dllexport (the FMI headers' FMI2_Export / FMI3_Export), not by visibility
+_WIN64_FLAGS = ("-Wall", "-Wextra", "-Werror", "-DCASADI_SYMBOL_EXPORT=")
 _GLUE_DIR = Path(__file__).parent / "c"
 _GLUE = ("fmu_core.h", "fmu_core.c", "fmi2_glue.c", "fmi3_glue.c")
-_UNITS = ("model_unit.c", "fmi2_glue.c", "fmi3_glue.c")  # the translation units of an FMU library
-_BUILD_FORMAT = "1"  # bump when the FMU layout changes, to invalidate caches
+_UNITS = tuple(dict.fromkeys(SOURCE_UNITS[2] + SOURCE_UNITS[3]))  # one library serves FMI 2.0 and 3.0
+_BUILD_FORMAT = "2"  # bump when the FMU layout changes, to invalidate caches
 # CasADi's generated functions keep parameters they do not use (iw, w, mem); that one warning is
 # silenced for the generated translation unit only. The glue gets the full -Wall -Wextra -Werror.
 _MODEL_UNIT = (
     "/* The CasADi-generated model functions as one translation unit. */\n"
+    "#if defined(__GNUC__)\n"
     '#pragma GCC diagnostic ignored "-Wunused-parameter"\n'
+    "#endif\n"
     '#include "model_casadi.c"\n'
 )
 
@@ -120,8 +139,41 @@ def _config_header(model: FmuModel, token: str, functions: list[ca.Function]) ->
     return "\n".join(out) + "\n"
 
 
+def output_folder(path: str | Path) -> Path:
+    """The output folder ``path``, created if needed; checked before any long work starts.
+
+    Raises
+    ------
+    ValueError
+        ``path`` (or a parent) exists and is not a folder, or it cannot be created: one line naming it.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"output folder {path} exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"output folder {path} cannot be created: {exc.strerror or exc}") from exc
+    return path
+
+
+def _publish(src: Path, folder: Path) -> Path:
+    """Copy ``src`` into ``folder`` under its name, through a temporary name and a rename."""
+    dst = folder / src.name
+    if dst.is_dir():
+        raise ValueError(f"cannot write {dst}: a folder of that name is in the way")
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{src.name}.partial-")
+    os.close(fd)
+    try:
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    return dst
+
+
 def build_fmu(model: FmuModel, fmi_version: int = 2, out_dir: str | Path | None = None,
-              golden: bool = True) -> Path:
+              golden: bool = True, win64: bool = False) -> Path:
     """Build (or fetch from the cache) the FMI ``fmi_version`` CS + ME FMU of ``model``.
 
     Parameters
@@ -136,6 +188,10 @@ def build_fmu(model: FmuModel, fmi_version: int = 2, out_dir: str | Path | None 
         Compute the golden reference CSV (``<name>_fmi<v>_ref.csv`` beside the FMU and
         ``documentation/reference.csv`` inside). ``False`` skips the reference run for a quicker
         first build; an FMU already built with its reference is returned as it is.
+    win64 : bool
+        Also ship a Windows binary (``binaries/win64`` / ``binaries/x86_64-windows``), cross-compiled
+        by mingw-w64 (:func:`fmus.codegen.cross_compiler`); optional, and an error when that
+        compiler is not installed.
 
     Returns
     -------
@@ -145,9 +201,9 @@ def build_fmu(model: FmuModel, fmi_version: int = 2, out_dir: str | Path | None 
     Raises
     ------
     ValueError
-        ``fmi_version`` not 2 or 3, or ``model`` is not an :class:`FmuModel`.
+        ``fmi_version`` not 2 or 3, ``model`` is not an :class:`FmuModel`, or ``out_dir`` is not a folder.
     RuntimeError
-        The C compiler failed (the message holds its stderr).
+        The C compiler failed (the message holds its stderr), or ``win64`` without mingw-w64.
 
     Examples
     --------
@@ -170,69 +226,70 @@ def build_fmu(model: FmuModel, fmi_version: int = 2, out_dir: str | Path | None 
         raise ValueError(f"model must be an FmuModel, got {type(model).__name__}")
     if fmi_version not in (2, 3):
         raise ValueError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
-    sources, digest = _sources(model)
+    out = None if out_dir is None else output_folder(out_dir)
+    platforms = ("linux", "win64") if win64 else ("linux",)
+    if win64 and cross_compiler("win64") is None:
+        raise RuntimeError("win64=True needs the mingw-w64 cross compiler x86_64-w64-mingw32-gcc "
+                           "(Debian package gcc-mingw-w64-x86-64)")
+    sources, digest = _sources(model, platforms)
     token = _token(digest)
     sources["model_config.h"] = sources["model_config.h"].replace("{token}", token)
-    folder = cache_dir() / "fmu" / f"{model.name}-{digest[:16]}"
+    entry = CacheEntry("fmu", model.name, digest)
     key = f"{model.name}_fmi{fmi_version}"
-    fmu_path = folder / f"{key}.fmu"
-    key_ref = folder / f"{key}_ref.csv"
+    fmu_rel, ref_rel, golden_rel = f"{key}.fmu", f"{key}_ref.csv", f"{model.name}_ref.csv"
+    with_reference = {"reference": True}
 
-    def stale():
-        if not fmu_path.is_file():
-            return True
-        return golden and not (key_ref.is_file() and _has_reference(fmu_path))
+    def build(e: CacheEntry) -> None:
+        binaries = {"linux": compiled_library(model.name, sources, units=_UNITS, include_dirs=(fmi_headers_dir(),),
+                                              extra_flags=C_FLAGS, target="portable")}
+        if win64:
+            binaries["win64"] = compiled_library(model.name, sources, units=_UNITS, include_dirs=(fmi_headers_dir(),),
+                                                 extra_flags=_WIN64_FLAGS, target="win64")
+        reference = None
+        if golden:
+            if not e.ready(golden_rel):               # one golden run serves both FMI versions
+                t0, t1, _ = model.default_experiment
+                log.info("%s: golden run of the CasADi model over [%g, %g] s", model.name, t0, t1)
+                e.write_text(golden_rel, reference_csv(model), with_reference)
+            reference = e.path(golden_rel)
+            if not e.ready(ref_rel, meta=with_reference):
+                e.write_bytes(ref_rel, reference.read_bytes(), with_reference)
+        log.info("%s: packing %s (binaries: %s)", model.name, fmu_rel, ", ".join(binaries))
+        e.write_with(fmu_rel, lambda tmp: write_fmu(tmp, model, fmi_version, token, binaries, sources, reference,
+                                                    BASELINE_ISA),
+                     {"reference": golden})
 
-    if stale():
-        with file_lock(folder):
-            if stale():
-                _pack(model, fmi_version, sources, token, fmu_path, key_ref, golden)
-    if out_dir is None:
+    paths = entry.obtain([fmu_rel, ref_rel] if golden else [fmu_rel], build, with_reference if golden else None)
+    fmu_path = paths[fmu_rel]
+    if out is None:
         return fmu_path
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(fmu_path, out / fmu_path.name)
-    if key_ref.is_file():
-        shutil.copyfile(key_ref, out / key_ref.name)
-    return out / fmu_path.name
+    copied = _publish(fmu_path, out)
+    if golden or entry.ready(ref_rel):
+        _publish(entry.path(ref_rel), out)
+    return copied
 
 
-def _has_reference(fmu_path: Path) -> bool:
-    with zipfile.ZipFile(fmu_path) as zf:
-        return "documentation/reference.csv" in zf.namelist()
-
-
-def _pack(model, fmi_version, sources, token, fmu_path, key_ref, golden):
-    """Compile (if needed), write the golden CSV (if asked) and zip the FMU for ``fmi_version``."""
-    library = compiled_library(model.name, sources, units=_UNITS, include_dirs=(fmi_headers_dir(),),
-                               extra_flags=C_FLAGS)
-    ref_path = fmu_path.with_name(f"{model.name}_ref.csv")  # one golden run serves both FMI versions
-    if golden and not ref_path.is_file():
-        write_atomically(ref_path, reference_csv(model))
-    reference = ref_path if ref_path.is_file() else None
-    if reference is not None:
-        write_atomically(key_ref, reference.read_text())
-    # the FMU last: a concurrent reader that sees it also sees its reference CSV
-    write_fmu(fmu_path, model, fmi_version, token, library, sources, reference)
-
-
-def _sources(model: FmuModel) -> tuple[dict[str, str], str]:
+def _sources(model: FmuModel, platforms: tuple[str, ...]) -> tuple[dict[str, str], str]:
     """All C sources of the model's binary (``model_config.h`` with a ``{token}`` placeholder) and their hash."""
+    log.info("%s: generating C", model.name)
     functions = model.c_functions()
-    sources = generate_sources(functions, "model_casadi")
+    sources = generate_sources(functions, "model_casadi", batch=False)
     sources["model_unit.c"] = _MODEL_UNIT
     sources["model_config.h"] = _config_header(model, "{token}", functions)
     for name in _GLUE:
         sources[name] = (_GLUE_DIR / name).read_text()
-    digest = content_hash(_BUILD_FORMAT, *sources.values(), " ".join(C_FLAGS),
-                          model_description_xml(model, 2, "{token}"), model_description_xml(model, 3, "{token}"),
-                          documentation_html(model, 2), ca.__version__)
+    compilers = [toolchain("portable", C_FLAGS)] + ([toolchain("win64", _WIN64_FLAGS)] if "win64" in platforms else [])
+    digest = content_hash(_BUILD_FORMAT, *sources.values(), *compilers, ",".join(platforms),
+                          *(model_description_xml(model, v, "{token}", SOURCE_UNITS[v]) for v in (2, 3)),
+                          build_description_xml(model),
+                          *(documentation_html(model, v, platforms, BASELINE_ISA) for v in (2, 3)), ca.__version__)
     return sources, digest
 
 
-def build_fmus(model: FmuModel, fmi_versions=(2, 3), out_dir: str | Path | None = None) -> dict[str, Path]:
+def build_fmus(model: FmuModel, fmi_versions=(2, 3), out_dir: str | Path | None = None,
+               win64: bool = False) -> dict[str, Path]:
     """Build ``model`` for every FMI version; returns ``{"<name>_fmi<v>": path}``."""
     versions = tuple(fmi_versions)
     if not versions or any(v not in (2, 3) for v in versions):
         raise ValueError(f"fmi_versions must be a non-empty subset of (2, 3), got {fmi_versions!r}")
-    return {f"{model.name}_fmi{v}": build_fmu(model, v, out_dir) for v in versions}
+    return {f"{model.name}_fmi{v}": build_fmu(model, v, out_dir, win64=win64) for v in versions}

@@ -1,14 +1,35 @@
-"""C generation, the compiler and the content-hash cache of compiled libraries: the one way generated C is built.
+"""C generation, the compiler and its flags per target, and the cached compiled libraries: the one way generated C is built.
 
 This is where the build writes files and runs processes (:mod:`symbolic` never does): CasADi's
 code generator emits each Function (built with common subexpression elimination, ``cse=True``)
 together with a batch driver ``<f>_batch`` that evaluates ``N`` samples in one call, with stride
-0 for inputs shared by all samples; :func:`compiled_library` compiles a set of C sources once,
-with the system C compiler (``$CC`` or ``cc``), into ``cache_dir()/lib/<name>-<hash>/``, keyed by
-a hash of the sources and the compiler command, so a second build of the same code is a file
-lookup. Both users go through it: :func:`compile_functions` (the evaluators of
-:class:`symbolic.pgk6.Robot` and the on-line NARX update, loaded with ctypes) and the FMU build
-(:mod:`fmus.build`, the generated model with the FMI glue).
+0 for inputs shared by all samples; :func:`compiled_library` compiles a set of C sources once per
+content hash into the verified build cache (:mod:`fmus.cache`, ``cache_dir()/lib/<name>-<hash>/``),
+so a second build of the same code is a file lookup. Both users go through it:
+:func:`compile_functions` (the evaluators of :class:`symbolic.pgk6.Robot` and the on-line NARX
+update, loaded with ctypes) and the FMU build (:mod:`fmus.build`, the generated model with the FMI glue).
+
+Build targets (:data:`TARGETS`), each with its own flags and its own cache key:
+
+``"native"``
+    The in-process library, used only on the machine that compiled it: ``-O3 -march=native
+    -fno-semantic-interposition -fvisibility=hidden -funsafe-math-optimizations``. The cache key
+    holds the compiler's own expansion of ``-march=native`` (its predefined macros: ISA extensions
+    and version), so a cache shared between machines (a network home, a copied folder) never
+    loads a library built for another CPU. Only the batch drivers are exported; CasADi's helpers
+    (``casadi_sq`` ...) are hidden and inlined instead of being called through the PLT. The
+    floating-point flags are ``-ffast-math`` without ``-ffinite-math-only``: reassociation,
+    reciprocals and FMA contraction change results in the last bits (the accuracy tests hold),
+    but the compiler never assumes that NaN and inf are absent, so an unreachable pose still comes
+    out as NaN and is reported (the full ``-ffast-math`` would allow it to fold them away).
+``"portable"``
+    The shipped FMU binaries: ``-O2`` and an explicit baseline ISA (:data:`BASELINE_ISA`,
+    ``-march=x86-64 -mtune=generic`` on x86-64: SSE2, as every x86-64 CPU has it), never
+    ``-march=native``, so that an FMU runs on any machine of its platform.
+``"win64"``
+    The same portable C and baseline cross-compiled for 64-bit Windows with mingw-w64
+    (``x86_64-w64-mingw32-gcc``, Debian package ``gcc-mingw-w64-x86-64``) into a ``.dll``, when
+    that compiler is installed (:func:`cross_compiler`); optional.
 
 >>> import casadi as ca, numpy as np
 >>> x = ca.SX.sym("x", 2)
@@ -21,42 +42,69 @@ lookup. Both users go through it: :func:`compile_functions` (the evaluators of
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
-import fcntl
-import hashlib
+import functools
+import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from fmus.cache import CacheEntry, cache_dir, content_hash
+
 __all__ = [
     "cache_dir",
     "c_compiler",
+    "cross_compiler",
     "generate_sources",
     "generate_c",
     "compile_shared",
     "compiled_library",
     "content_hash",
-    "file_lock",
+    "target_flags",
+    "toolchain",
+    "BASELINE_ISA",
+    "TARGETS",
     "CompiledFunction",
     "compile_functions",
 ]
 
-_CFLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
-_CACHE_FORMAT = "2"  # bump when the library cache layout changes, to invalidate old entries
+log = logging.getLogger("fmus.codegen")
+
+TARGETS = ("native", "portable", "win64")
+_CACHE_FORMAT = "3"  # bump when the library cache layout changes, to invalidate old entries
+_COMMON = ("-fno-math-errno",)  # sqrt/exp never set errno: no call into libm for the error path
+# The flags of the in-process library (the machine that compiled it runs it). -funsafe-math-optimizations
+# is -ffast-math without -ffinite-math-only (and its -fno-math-errno is in _COMMON): the compiler may
+# reassociate and contract, but never assume that a NaN or an inf cannot occur, so that they still
+# propagate to the outputs where the callers' checks see them.
+_NATIVE = ("-O3", "-march=native", "-fno-semantic-interposition", "-fvisibility=hidden", "-funsafe-math-optimizations",
+           "-fPIC", "-shared")
+_WIN64_CC = "x86_64-w64-mingw32-gcc"
+# Only what must be visible: the batch drivers of the in-process library (built with -fvisibility=hidden).
+_EXPORT = ('#if defined(_WIN32)\n#define PGK_EXPORT __declspec(dllexport)\n'
+           '#elif defined(__GNUC__)\n#define PGK_EXPORT __attribute__((visibility("default")))\n'
+           '#else\n#define PGK_EXPORT\n#endif\n')
 
 
-def cache_dir() -> Path:
-    """The build cache: ``$PGK_COSIM_CACHE`` or ``~/.cache/pgk-cosim`` (created on demand)."""
-    path = Path(os.environ.get("PGK_COSIM_CACHE", Path.home() / ".cache" / "pgk-cosim"))
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+def _baseline_isa() -> tuple[str, ...]:
+    machine = platform.machine().lower()
+    if machine in ("x86_64", "amd64"):
+        return ("-march=x86-64", "-mtune=generic")
+    if machine in ("aarch64", "arm64"):
+        return ("-march=armv8-a",)
+    return ()  # another CPU: the compiler's default target, which is its distribution's baseline
+
+
+#: The explicit instruction-set baseline of the portable FMU binaries (x86-64: SSE2, no AVX/FMA).
+BASELINE_ISA = _baseline_isa()
 
 
 def c_compiler() -> str:
@@ -70,19 +118,77 @@ def c_compiler() -> str:
     raise RuntimeError("no C compiler found: install gcc or clang, or set $CC")
 
 
+def cross_compiler(target: str = "win64") -> str | None:
+    """The mingw-w64 cross compiler for ``target`` (``x86_64-w64-mingw32-gcc`` on PATH), or None when absent."""
+    if target != "win64":
+        raise ValueError(f"cross_compiler: target must be 'win64', got {target!r}")
+    return shutil.which(_WIN64_CC)
+
+
+def target_flags(target: str) -> tuple[str, ...]:
+    """The compiler flags of a build target (see the module docstring), without warnings or includes."""
+    if target == "native":
+        return _NATIVE + _COMMON
+    if target == "portable":
+        return ("-O2", *BASELINE_ISA, "-fPIC", "-shared") + _COMMON
+    if target == "win64":
+        # -static-libgcc: the DLL needs nothing beyond the Windows system DLLs
+        return ("-O2", "-march=x86-64", "-mtune=generic", "-shared", "-static-libgcc") + _COMMON
+    raise ValueError(f"build target must be one of {TARGETS}, got {target!r}")
+
+
+def _compiler_for(target: str) -> str:
+    if target == "win64":
+        cc = cross_compiler("win64")
+        if cc is None:
+            raise RuntimeError(f"the win64 target needs the mingw-w64 cross compiler {_WIN64_CC} "
+                               "(Debian package gcc-mingw-w64-x86-64)")
+        return cc
+    return c_compiler()
+
+
+@functools.lru_cache(maxsize=None)
+def _compiler_identity(compiler: str, flags: tuple[str, ...]) -> str:
+    """What the compiler makes of ``flags``: its predefined macros (version, target ISA extensions).
+
+    For ``-march=native`` this is the host CPU as the compiler sees it, so it is part of the
+    cache key of native libraries.
+    """
+    try:
+        proc = subprocess.run([compiler, *[f for f in flags if f.startswith(("-m", "-O", "-f"))],
+                               "-E", "-dM", "-x", "c", os.devnull], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise RuntimeError(f"C compiler {compiler!r} cannot be run: {exc}") from exc
+    if proc.returncode != 0:
+        raise RuntimeError(f"C compiler {compiler!r} rejects {' '.join(flags)}:\n{proc.stderr}")
+    return "\n".join(sorted(proc.stdout.splitlines()))
+
+
+def toolchain(target: str, extra_flags: Sequence[str] = ()) -> str:
+    """A text that changes with the compiler, its version, its flags and (``"native"``) the host CPU.
+
+    The part of a cache key that stands for "how the C was compiled".
+    """
+    compiler = _compiler_for(target)
+    flags = (*target_flags(target), *extra_flags)
+    return "\n".join([target, compiler, *flags, _compiler_identity(compiler, flags)])
+
+
 def _batch_driver(function: ca.Function) -> str:
-    """C source of ``<name>_batch(n, args, strides, res)`` looping ``function`` over ``n`` samples."""
+    """C source of ``<name>_batch(n, args, strides, res)`` looping ``function`` over ``n`` samples.
+
+    The work arrays have the sizes CasADi reports for the Function, known here, so the driver
+    holds no variable-length array.
+    """
     name = function.name()
     out_sizes = [function.nnz_out(i) for i in range(function.n_out())]
     lines = [
         f"/* batch driver for {name}: inputs row-major (n x nnz_in), stride 0 = shared by all samples */",
-        f"int {name}_batch(long n, const casadi_real** args, const long* strides, casadi_real** res) {{",
-        "  casadi_int sz_arg, sz_res, sz_iw, sz_w;",
-        f"  {name}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);",
-        "  const casadi_real* arg[sz_arg > 0 ? sz_arg : 1];",
-        "  casadi_real* out[sz_res > 0 ? sz_res : 1];",
-        "  casadi_int iw[sz_iw > 0 ? sz_iw : 1];",
-        "  casadi_real w[sz_w > 0 ? sz_w : 1];",
+        f"PGK_EXPORT int {name}_batch(long n, const casadi_real** args, const long* strides, casadi_real** res) {{",
+        f"  const casadi_real* arg[{max(function.sz_arg(), 1)}];",
+        f"  casadi_real* out[{max(function.sz_res(), 1)}];",
+        f"  casadi_int iw[{max(function.sz_iw(), 1)}];",
+        f"  casadi_real w[{max(function.sz_w(), 1)}];",
         "  for (long k = 0; k < n; ++k) {",
     ]
     for i in range(function.n_in()):
@@ -99,7 +205,8 @@ def _batch_driver(function: ca.Function) -> str:
     return "\n".join(lines)
 
 
-def generate_sources(functions: Sequence[ca.Function], name: str, with_forward: bool = False) -> dict[str, str]:
+def generate_sources(functions: Sequence[ca.Function], name: str, with_forward: bool = False,
+                     batch: bool = True) -> dict[str, str]:
     """The C of ``functions`` and their batch drivers: ``{"<name>.c": text, "<name>.h": text}``.
 
     Parameters
@@ -110,6 +217,8 @@ def generate_sources(functions: Sequence[ca.Function], name: str, with_forward: 
         Base name of the files (a valid C identifier).
     with_forward : bool
         Also emit the first-order forward-mode derivative ``fwd1_<f>`` of each Function.
+    batch : bool
+        Append the batch drivers ``<f>_batch`` (the in-process evaluators); the FMU sources leave them out.
     """
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"})
     for f in functions:
@@ -120,7 +229,9 @@ def generate_sources(functions: Sequence[ca.Function], name: str, with_forward: 
         gen.generate(tmp + os.sep)
         c_text = (Path(tmp) / f"{name}.c").read_text()
         h_text = (Path(tmp) / f"{name}.h").read_text()
-    c_text += "\n/* ---- batch drivers (pgk-cosim) ---- */\n" + "".join(_batch_driver(f) for f in functions)
+    if batch:
+        c_text += ("\n/* ---- batch drivers (pgk-cosim) ---- */\n" + _EXPORT
+                   + "".join(_batch_driver(f) for f in functions))
     return {f"{name}.c": c_text, f"{name}.h": h_text}
 
 
@@ -135,10 +246,18 @@ def generate_c(
     return directory / f"{name}.c"
 
 
+def _compile(compiler: str, flags: Sequence[str], sources: Sequence[Path], output: Path,
+             include_dirs: Sequence[Path]) -> None:
+    cmd = [compiler, *flags, *[f"-I{d}" for d in include_dirs], *[str(s) for s in sources], "-o", str(output), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"C compilation failed ({' '.join(cmd)}):\n{proc.stderr}")
+
+
 def compile_shared(
-    sources: list[Path], output: Path, include_dirs=(), extra_flags=()
+    sources: list[Path], output: Path, include_dirs=(), extra_flags=(), target: str = "portable"
 ) -> Path:
-    """Compile C ``sources`` into the shared library ``output`` with the system compiler (no cache).
+    """Compile C ``sources`` into the shared library ``output`` with the flags of ``target`` (no cache).
 
     Raises
     ------
@@ -147,43 +266,13 @@ def compile_shared(
     """
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
-    cmd = _compiler_command(extra_flags)
-    cmd += [f"-I{d}" for d in include_dirs]
-    cmd += [str(s) for s in sources] + ["-o", str(output), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"C compilation failed ({' '.join(cmd)}):\n{proc.stderr}")
+    _compile(_compiler_for(target), (*target_flags(target), *extra_flags), sources, output, include_dirs)
     return output
 
 
-def content_hash(*parts: str) -> str:
-    """The SHA-256 hex digest of ``parts``, each terminated by a NUL (so that ``("ab", "c") != ("a", "bc")``)."""
-    hasher = hashlib.sha256()
-    for part in parts:
-        hasher.update(part.encode())
-        hasher.update(b"\0")
-    return hasher.hexdigest()
-
-
-def _compiler_command(extra_flags=()) -> list[str]:
-    return [c_compiler(), *_CFLAGS, *extra_flags]
-
-
-@contextlib.contextmanager
-def file_lock(folder: Path):
-    """An exclusive lock on ``folder`` (a ``.lock`` file in it): parallel processes build its content once."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / ".lock", "w") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
 def compiled_library(name: str, sources: Mapping[str, str], units: Sequence[str] | None = None,
-                     include_dirs: Sequence[Path] = (), extra_flags: Sequence[str] = ()) -> Path:
+                     include_dirs: Sequence[Path] = (), extra_flags: Sequence[str] = (),
+                     target: str = "portable") -> Path:
     """The shared library compiled from ``sources``, once per content hash: ``cache_dir()/lib/<name>-<hash>/<name>.so``.
 
     Parameters
@@ -197,38 +286,45 @@ def compiled_library(name: str, sources: Mapping[str, str], units: Sequence[str]
     include_dirs : sequence of Path
         Include folders besides ``src/`` (e.g. the FMI headers).
     extra_flags : sequence of str
-        Compiler flags added to ``-O2 -fPIC -shared -fno-math-errno``.
+        Compiler flags added to those of ``target`` (:func:`target_flags`).
+    target : {"portable", "native", "win64"}
+        The build target (module docstring); ``"win64"`` gives ``<name>.dll``.
 
-    The hash covers the sources, the translation units, the compiler command and the CasADi
-    version. The library is compiled under a lock and renamed into place, so concurrent builders
-    compile it once and never see a partial file.
+    The hash covers the sources, the translation units, the compiler command, what the compiler
+    makes of the target flags (for ``"native"``: the host CPU) and the CasADi version. The sources
+    and the library are written atomically into a verified cache entry (:mod:`fmus.cache`): a
+    corrupted or truncated file is rebuilt, never loaded, and concurrent builders compile once.
 
     Raises
     ------
     RuntimeError
-        The compiler failed (the message holds its stderr).
+        The compiler failed (the message holds its stderr), or the target's compiler is absent.
     """
     units = [n for n in sources if n.endswith(".c")] if units is None else list(units)
     missing = [u for u in units if u not in sources]
     if missing:
         raise ValueError(f"{name}: translation units {missing} are not among the sources {sorted(sources)}")
-    key = content_hash(_CACHE_FORMAT, name, *units, " ".join(_compiler_command(extra_flags)), ca.__version__,
+    compiler = _compiler_for(target)
+    flags = (*target_flags(target), *extra_flags)
+    key = content_hash(_CACHE_FORMAT, name, *units, toolchain(target, extra_flags), ca.__version__,
                        *(f"{fname}\0{text}" for fname, text in sorted(sources.items())))
-    folder = cache_dir() / "lib" / f"{name}-{key[:20]}"
-    lib = folder / f"{name}.so"
-    if lib.is_file():
-        return lib
-    with file_lock(folder):
-        if not lib.is_file():
-            src = folder / "src"
-            src.mkdir(exist_ok=True)
-            for fname, text in sources.items():
-                (src / fname).write_text(text)
-            tmp_lib = folder / f".{name}.{os.getpid()}.so"
-            compile_shared([src / u for u in units], tmp_lib, include_dirs=(src, *include_dirs),
-                           extra_flags=extra_flags)
-            os.replace(tmp_lib, lib)
-    return lib
+    entry = CacheEntry("lib", name, key)
+    lib_rel = f"{name}{'.dll' if target == 'win64' else '.so'}"
+    src_rels = {fname: f"src/{fname}" for fname in sources}
+
+    def build(e: CacheEntry) -> None:
+        for fname, text in sources.items():
+            if not e.ready(src_rels[fname]):
+                e.write_text(src_rels[fname], text)
+        src = e.path("src")
+        log.info("%s: compiling %d C file%s for the %s target (%s)", name, len(units), "s"[:len(units) != 1],
+                 target, " ".join(flags))
+        start = time.perf_counter()
+        e.write_with(lib_rel, lambda tmp: _compile(compiler, flags, [src / u for u in units], tmp,
+                                                   (src, *include_dirs)))
+        log.debug("%s: compiled in %.1f s", name, time.perf_counter() - start)
+
+    return entry.obtain([*src_rels.values(), lib_rel], build)[lib_rel]
 
 
 class CompiledFunction:
@@ -345,7 +441,8 @@ class CompiledFunction:
 
 
 def compile_functions(functions: dict[str, ca.Function], name: str) -> dict[str, CompiledFunction]:
-    """Generate, compile (cached by content hash, :func:`compiled_library`) and load ``functions``.
+    """Generate, compile for this machine (the ``"native"`` target, cached by content hash and CPU,
+    :func:`compiled_library`) and load ``functions``.
 
     The evaluator backend ``compiled`` of :mod:`symbolic.evaluation`.
 
@@ -361,6 +458,9 @@ def compile_functions(functions: dict[str, ca.Function], name: str) -> dict[str,
     dict
         Name -> :class:`CompiledFunction`.
     """
-    lib_path = compiled_library(name, generate_sources(list(functions.values()), name))
+    log.info("%s: generating C for %d function%s", name, len(functions), "s"[:len(functions) != 1])
+    sources = generate_sources(list(functions.values()), name)
+    # the in-process target; CasADi's entry points hidden too, so that only the batch drivers are exported
+    lib_path = compiled_library(name, sources, target="native", extra_flags=("-DCASADI_SYMBOL_EXPORT=",))
     library = ctypes.CDLL(str(lib_path))
     return {key: CompiledFunction(library, f) for key, f in functions.items()}

@@ -9,6 +9,7 @@ is declared exactly where an output depends on an input). The document is built 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 
 from fmus.model import FmuModel
 
@@ -42,7 +43,8 @@ def _element(parent: ET.Element | None, tag: str, **attrs) -> ET.Element:
     return ET.Element(tag, kept) if parent is None else ET.SubElement(parent, tag, kept)
 
 
-def model_description_tree(model: FmuModel, fmi_version: int, token: str) -> ET.ElementTree:
+def model_description_tree(model: FmuModel, fmi_version: int, token: str,
+                           source_files: Sequence[str] = ()) -> ET.ElementTree:
     """The ``modelDescription.xml`` of ``model`` for FMI ``fmi_version`` as an ElementTree.
 
     Parameters
@@ -53,6 +55,10 @@ def model_description_tree(model: FmuModel, fmi_version: int, token: str) -> ET.
         FMI major version.
     token : str
         The FMI 2 ``guid`` / FMI 3 ``instantiationToken`` (also compiled into the binary).
+    source_files : sequence of str
+        FMI 2: the C files under ``sources/`` that compile into the binary, declared as ``<SourceFiles>``
+        of each interface so that an importer can rebuild it (FMI 3 lists them in
+        ``sources/buildDescription.xml`` instead, :func:`fmus.package.build_description_xml`).
     """
     if fmi_version not in (2, 3):
         raise ValueError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
@@ -65,9 +71,14 @@ def model_description_tree(model: FmuModel, fmi_version: int, token: str) -> ET.
         root = _element(None, "fmiModelDescription", fmiVersion="2.0", modelName=model.name, guid=token,
                         description=model.description, generationTool=GENERATION_TOOL,
                         variableNamingConvention="flat", numberOfEventIndicators="0")
-        if model.has_model_exchange:
-            _element(root, "ModelExchange", modelIdentifier=ident, **caps)
-        _element(root, "CoSimulation", modelIdentifier=ident, canHandleVariableCommunicationStepSize="true", **caps)
+        interfaces = [_element(root, "ModelExchange", modelIdentifier=ident, **caps)] if model.has_model_exchange \
+            else []
+        interfaces.append(_element(root, "CoSimulation", modelIdentifier=ident,
+                                   canHandleVariableCommunicationStepSize="true", **caps))
+        for interface in interfaces if source_files else ():
+            listing = _element(interface, "SourceFiles")
+            for name in source_files:
+                _element(listing, "File", name=name)
     else:
         root = _element(None, "fmiModelDescription", fmiVersion="3.0", modelName=model.name,
                         instantiationToken=token, description=model.description, generationTool=GENERATION_TOOL,
@@ -127,11 +138,11 @@ def model_description_tree(model: FmuModel, fmi_version: int, token: str) -> ET.
     return tree
 
 
-def model_description_xml(model: FmuModel, fmi_version: int, token: str) -> str:
+def model_description_xml(model: FmuModel, fmi_version: int, token: str, source_files: Sequence[str] = ()) -> str:
     """The ``modelDescription.xml`` text of ``model`` for FMI ``fmi_version`` (2 or 3), UTF-8 with declaration.
 
     See :func:`model_description_tree` for the parameters.
     """
-    tree = model_description_tree(model, fmi_version, token)
+    tree = model_description_tree(model, fmi_version, token, source_files)
     body = ET.tostring(tree.getroot(), encoding="unicode")
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + body + "\n"

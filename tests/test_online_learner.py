@@ -97,7 +97,8 @@ def test_stream_function_is_the_update_on_the_regressor_of_cosim_regressors():
         y_ref, w_ref = narx_online_update_function(spec.n_features, 4, 2, "rbf")(w, X[0], T[0], 0.3)
         np.testing.assert_allclose(y_hat, np.asarray(y_ref).ravel(), rtol=1e-13, atol=1e-14)
         np.testing.assert_allclose(w_next, np.asarray(w_ref).ravel(), rtol=1e-13, atol=1e-14)
-        np.testing.assert_allclose(y_out, off[3:] + sc[3:] * y_hat, rtol=1e-14)
+        # rtol 1e-13, not 1e-14: the compiled update may contract a*b + c into one FMA (fmus.codegen's native target)
+        np.testing.assert_allclose(y_out, off[3:] + sc[3:] * y_hat, rtol=1e-13)
         np.testing.assert_allclose(line_next, S[1:][::-1].ravel(), rtol=1e-14)
         np.testing.assert_allclose(scaled, S[k0], rtol=1e-14)
         assert n_ok[0] == w.size
@@ -202,7 +203,7 @@ def test_compiled_block_equals_partial_fit_block_per_sample():
                                    atol=1e-12)
     # the compiled engine refreshes y_hat at every sample: the recorded output is the previous estimate
     y_rec = runs_fast[-1]["ident.y_hat"]
-    np.testing.assert_allclose(y_rec[1:], fast.estimates_[-(len(U) - 1):], rtol=1e-15)
+    np.testing.assert_allclose(y_rec[1:], fast.estimates_[-(len(U) - 1):], rtol=1e-13)   # the compiled update may use FMA
     fitted_fast, fitted_ref = fast.fitted_model(), ref.fitted_model()
     np.testing.assert_allclose(fitted_fast.predict(U, Y), fitted_ref.predict(U, Y), rtol=1e-9, atol=1e-10)
     assert len(fast.estimator.loss_curve_) == 2  # one hand-over per run
