@@ -222,7 +222,7 @@ def bench_raw_c(fmu_path, folder, md, repeat):
         exe = tmp / "driver"
         subprocess.run([c_compiler(), "-O2", "-Wall", "-Wextra", "-Wno-unused-parameter", f"-I{fmi_headers_dir()}",
                         str(src), "-o", str(exe), "-ldl"], check=True)
-        lib = Path(folder) / "binaries" / "linux64" / "PGK6_Plant.so"
+        lib = Path(folder) / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
         out = subprocess.run([str(exe), str(lib), md.guid, str(bare), str(table["n_substeps"]), str(table["Qm_1"]),
                               str(repeat)], capture_output=True, text=True, check=True).stdout
     t_f, steps = None, {}

@@ -1,6 +1,7 @@
 """Committed golden runs: the reference run packed in each shipped FMU equals ``tests/golden/<Model>_ref.csv``.
 
-``PAM2_Plant_step_ref.csv`` adds a valve step of the PAM arm, whose standard run stays at rest.
+``PAM2_Plant_step_ref.csv`` adds a valve step of the PAM arm, and ``PGK6_Plant_step_ref.csv`` the 6-PGK
+platform under motor forces 2 % above those that hold it: the standard runs of both plants stay at rest.
 
 A physics change (masses, geometry, friction, the muscle law, the integration of the golden run)
 fails here and, once the files are regenerated, shows up as a git diff of ``tests/golden/``. The
@@ -104,16 +105,38 @@ def test_pam2_step_response_equals_the_committed_file():
         np.testing.assert_allclose(data[:, k], want[:, k], rtol=RTOL, atol=atol, err_msg=f"PAM2 step: {col}")
 
 
+def test_pgk6_plant_under_raised_forces_equals_the_committed_file():
+    """PGK6_Plant with every motor force 2 % above the static forces: the platform rises (its standard golden
+    run holds it at rest, which tests no dynamics)."""
+    import dataclasses
+
+    from fmus.models.pgk6 import plant_model
+    from fmus.package import golden_run
+
+    model = plant_model()
+    inputs = tuple(dataclasses.replace(s, start=1.02 * s.start) for s in model.inputs)
+    cols, data = golden_run(dataclasses.replace(model, inputs=inputs))
+    path = GOLDEN / "PGK6_Plant_step_ref.csv"
+    if _REGENERATE:
+        path.write_text(_golden_text(cols, data))
+    want_cols, want = parse_reference(path.read_text())
+    assert cols == want_cols and data.shape == want.shape
+    assert np.ptp(want[:, cols.index("pose_Z")]) > 1e-3                # the platform really moves (m)
+    for k, col in enumerate(cols[1:], start=1):
+        atol = ATOL_REL * np.abs(want[:, k]).max() + ATOL_FLOOR
+        np.testing.assert_allclose(data[:, k], want[:, k], rtol=RTOL, atol=atol, err_msg=f"PGK6 step: {col}")
+
+
 def test_golden_files_are_the_short_standard_runs():
     """Small files: the default experiment of each model, every output column, nothing else in the folder."""
     from fmus.models.pam2 import pam2_model
     from fmus.models.pgk6 import inverse_dynamics_model, plant_model
 
     assert sorted(p.name for p in GOLDEN.glob("*.csv")) == sorted([f"{m}_ref.csv" for m in MODELS]
-                                                                  + ["PAM2_Plant_step_ref.csv"])
-    for model in (plant_model(), inverse_dynamics_model(), pam2_model()):
-        cols, data = parse_reference((GOLDEN / f"{model.name}_ref.csv").read_text())
+                                                                  + ["PAM2_Plant_step_ref.csv", "PGK6_Plant_step_ref.csv"])
+    for role, model in zip(MODELS, (plant_model(), inverse_dynamics_model(), pam2_model())):
+        cols, data = parse_reference((GOLDEN / f"{role}_ref.csv").read_text())   # named by role, not robot
         t0, t1, h = model.default_experiment
         assert data.shape[0] == round((t1 - t0) / h) + 1 and data[-1, 0] == pytest.approx(t1, rel=1e-12)
         assert cols == ["time"] + [v.name for v in model.variable_table() if v.causality == "output"]
-        assert (GOLDEN / f"{model.name}_ref.csv").stat().st_size < 100_000
+        assert (GOLDEN / f"{role}_ref.csv").stat().st_size < 100_000

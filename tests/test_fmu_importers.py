@@ -278,7 +278,8 @@ def test_shared_library_has_no_memory_errors_under_valgrind(memcheck_drivers, na
     assert valgrind is not None, "valgrind is required for this test (apt-get install valgrind)"
     path = built(name, version)
     md = description(path)
-    lib = Path(unzipped(path)) / "binaries" / ("linux64" if version == 2 else "x86_64-linux") / f"{name}.so"
+    lib = Path(unzipped(path)) / "binaries" / ("linux64" if version == 2 else "x86_64-linux") / \
+        f"{md.coSimulation.modelIdentifier}.so"
     cmd = [valgrind, "--error-exitcode=99", "--leak-check=full", "--errors-for-leak-kinds=definite",
            "--track-origins=yes", str(memcheck_drivers[version]), str(lib), md.guid, str(vrs(md, [vr_in])[0]),
            str(vrs(md, [vr_out])[0])]

@@ -119,34 +119,69 @@ def _golden(name):
     return reference_beside(built(name, 2))
 
 
-def test_golden_run_of_the_plant_is_the_robot_model():
+def _start_values(md) -> dict:
+    return {v.name: float(v.start) for v in md.modelVariables if v.start is not None}
+
+
+def test_golden_run_of_the_plant_is_the_robot_at_rest():
+    """The start values hold the platform at its home pose: the standard golden run stands still."""
     cols, rows = _golden("PGK6_Plant")
-    md = description(built("PGK6_Plant", 2))
-    start = {v.name: float(v.start) for v in md.modelVariables if v.start is not None}
-    qm = np.array([start[n] for n in QM])
-    x0 = np.array([start[n] for n in POSE + VEL])
     r = robot()
-    sol = solve_ivp(lambda _t, x: np.concatenate([x[6:], r.forward_dynamics(x[:6], x[6:], qm)]),
-                    (rows[0, 0], rows[-1, 0]), x0, t_eval=rows[:, 0], method="DOP853", rtol=1e-12, atol=1e-13)
-    ix = [cols.index(n) for n in POSE + VEL]
-    np.testing.assert_allclose(rows[:, ix], sol.y.T, rtol=1e-7, atol=1e-10)
-    assert rows[-1, cols.index("pose_Z")] - rows[0, cols.index("pose_Z")] > 1e-3   # 2 % over-hold: it rises
-    T, V = r.energy(sol.y.T[:, :6], sol.y.T[:, 6:])
-    np.testing.assert_allclose(rows[:, cols.index("energy")], T + V, rtol=1e-9)
-    np.testing.assert_allclose(rows[:, [cols.index(n) for n in Q]], r.ik(sol.y.T[:, :6]), rtol=1e-9)
+    start = _start_values(description(built("PGK6_Plant", 2)))
+    qm = np.array([start[n] for n in QM])
+    home = r.params.home_pose
+    np.testing.assert_allclose(qm, r.inverse_dynamics(home, np.zeros(6), np.zeros(6)), rtol=1e-12)
+    np.testing.assert_allclose(r.forward_dynamics(home, np.zeros(6), qm), np.zeros(6), atol=1e-9)
+    np.testing.assert_allclose(rows[:, [cols.index(n) for n in POSE]], np.tile(home, (rows.shape[0], 1)),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rows[:, [cols.index(n) for n in VEL]], 0.0, atol=1e-12)
+    T, V = r.energy(home, np.zeros(6))
+    np.testing.assert_allclose(rows[:, cols.index("energy")], T + V, rtol=1e-12)
+    np.testing.assert_allclose(rows[:, [cols.index(n) for n in Q]], np.tile(r.ik(home), (rows.shape[0], 1)),
+                               rtol=1e-12)
 
 
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("kind", ["CoSimulation", "ModelExchange"])
-def test_fmpy_simulation_reproduces_the_golden_csv(version, kind):
-    cols, rows = _golden("PGK6_Plant")
-    opts = dict(solver="CVode", relative_tolerance=1e-10) if kind == "ModelExchange" else \
-        dict(start_values={"n_substeps": 4})
-    res = simulate_fmu(str(built("PGK6_Plant", version)), fmi_type=kind, output_interval=1e-3,
-                       output=cols[1:], **opts)
-    for k, name in enumerate(cols[1:], start=1):
-        got = np.interp(rows[:, 0], res["time"], res[name])
-        np.testing.assert_allclose(got, rows[:, k], rtol=1e-6, atol=1e-9, err_msg=name)
+def test_fmpy_simulate_on_defaults_shows_the_robot_at_rest(version, kind):
+    """``fmpy simulate`` with nothing set: the default experiment keeps the platform at home (was a 0.11 m drift)."""
+    path = built("PGK6_Plant", version)
+    res = simulate_fmu(str(path), fmi_type=kind)
+    ex = description(path).defaultExperiment
+    assert res["time"][-1] == pytest.approx(float(ex.stopTime))
+    home = robot().params.home_pose
+    for name, h in zip(POSE, home):
+        np.testing.assert_allclose(res[name], h, rtol=0, atol=1e-10, err_msg=name)
+    for name in VEL:
+        np.testing.assert_allclose(res[name], 0.0, atol=1e-9, err_msg=name)
+
+
+def _off_equilibrium(version):
+    """Start values with every motor force 2 % above the holding force, and a tight scipy solution from them."""
+    path = built("PGK6_Plant", version)
+    start = _start_values(description(path))
+    qm = 1.02 * np.array([start[n] for n in QM])
+    x0 = np.array([start[n] for n in POSE + VEL])
+    r = robot()
+    t = np.linspace(0.0, 0.2, 201)
+    sol = solve_ivp(lambda _t, x: np.concatenate([x[6:], r.forward_dynamics(x[:6], x[6:], qm)]),
+                    (t[0], t[-1]), x0, t_eval=t, method="DOP853", rtol=1e-12, atol=1e-13)
+    return path, dict(zip(QM, qm)), t, sol.y.T
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("kind", ["CoSimulation", "ModelExchange"])
+def test_fmpy_simulation_off_equilibrium_matches_the_robot_model(version, kind):
+    path, forces, t, ref = _off_equilibrium(version)
+    assert ref[-1, 2] - ref[0, 2] > 1e-3                                    # 2 % above the hold: it rises
+    opts = dict(solver="CVode", relative_tolerance=1e-10) if kind == "ModelExchange" else {}
+    start = dict(forces, **({} if kind == "ModelExchange" else {"n_substeps": 4}))
+    res = simulate_fmu(str(path), fmi_type=kind, stop_time=0.2, output_interval=1e-3, start_values=start,
+                       output=POSE + VEL + ["energy"], **opts)
+    got = np.column_stack([np.interp(t, res["time"], res[n]) for n in POSE + VEL])
+    np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-9)
+    T, V = robot().energy(ref[:, :6], ref[:, 6:])
+    np.testing.assert_allclose(np.interp(t, res["time"], res["energy"]), T + V, rtol=1e-7)
 
 
 @pytest.mark.parametrize("version", VERSIONS)
