@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import sys
 from pathlib import Path
 
 __all__ = ["add_parser"]
@@ -15,35 +17,74 @@ def add_parser(subparsers) -> None:
 
     build = sub.add_parser(
         "build",
-        help="build PGK6_Plant and PGK6_InverseDynamics FMUs, each with its golden reference CSV",
+        help="build PGK6_Plant_<robot> and PGK6_InverseDynamics_<robot> FMUs, each with its golden reference CSV",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    build.add_argument("--robot", type=Path, default=None, help="robot TOML (default: shipped PGK-A)")
+    build.add_argument("--robot", type=Path, default=argparse.SUPPRESS,
+                       help="robot TOML (default: the shipped PGK-A)")
     build.add_argument("--fmi", type=int, nargs="+", choices=(2, 3), default=[2, 3], help="FMI major versions")
     build.add_argument("--out", type=Path, default=Path("dist"), help="output folder")
+    build.add_argument("--win64", choices=("auto", "yes", "no"), default="auto",
+                       help="also ship a Windows binary cross-compiled by mingw-w64 (x86_64-w64-mingw32-gcc): "
+                            "auto = when that compiler is installed")
     build.add_argument("--no-validate", action="store_true", help="skip fmpy.validation.validate_fmu")
     build.add_argument("--json", action="store_true", help="print the built paths as JSON")
+    _add_quiet(build)
     build.set_defaults(func=_build)
 
     check = sub.add_parser("validate", help="validate FMU files with fmpy.validation.validate_fmu")
     check.add_argument("fmus", type=Path, nargs="+", help=".fmu files")
+    _add_quiet(check)
     check.set_defaults(func=_validate)
 
 
+def _add_quiet(parser) -> None:
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress lines (code generation, compilation, golden run, validation) on stderr")
+
+
+_HANDLER = logging.StreamHandler(sys.stderr)
+_HANDLER.setFormatter(logging.Formatter("%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S"))
+
+
+def _progress(quiet: bool) -> None:
+    """Show the build's progress lines (the ``fmus.*`` loggers at INFO) on stderr, or only warnings with -q."""
+    logger = logging.getLogger("fmus")
+    _HANDLER.stream = sys.stderr           # the current stderr (a test may have replaced it)
+    if _HANDLER not in logger.handlers:
+        logger.addHandler(_HANDLER)
+    logger.setLevel(logging.WARNING if quiet else logging.INFO)
+
+
 def _build(args) -> int:
+    from fmus.build import output_folder
+    from fmus.codegen import cross_compiler
+
+    _progress(args.quiet)
+    robot_file = getattr(args, "robot", None)
+    if robot_file is not None and not robot_file.is_file():
+        raise FileNotFoundError(f"--robot: no such file {robot_file}")
+    try:
+        out = output_folder(args.out)            # before any long work
+    except ValueError as exc:
+        raise ValueError(f"--out: {exc}") from exc
+    if args.win64 == "yes" and cross_compiler("win64") is None:
+        raise RuntimeError("--win64 yes: the mingw-w64 cross compiler x86_64-w64-mingw32-gcc is not installed "
+                           "(Debian package gcc-mingw-w64-x86-64)")
+    win64 = args.win64 == "yes" or (args.win64 == "auto" and cross_compiler("win64") is not None)
+
     from fmus.models.pgk6 import build_pgk6_fmus
     from symbolic.pgk6 import Robot
 
-    if args.robot is not None and not args.robot.is_file():
-        raise FileNotFoundError(f"--robot: no such file {args.robot}")
-    robot = Robot.default() if args.robot is None else Robot.from_toml(args.robot)
-    paths = build_pgk6_fmus(robot=robot, fmi_versions=tuple(dict.fromkeys(args.fmi)), out_dir=args.out)
+    robot = Robot.default() if robot_file is None else Robot.from_toml(robot_file)
+    paths = build_pgk6_fmus(robot=robot, fmi_versions=tuple(dict.fromkeys(args.fmi)), out_dir=out, win64=win64)
     problems = {} if args.no_validate else _problems(paths.values())
     if args.json:
         print(json.dumps({"fmus": {k: str(v) for k, v in paths.items()},
                           "problems": {str(k): v for k, v in problems.items()}}, indent=2))
     else:
-        print(f"robot {robot.params.name!r}: {len(paths)} FMUs in {args.out}")
+        print(f"robot {robot.params.name!r}: {len(paths)} FMUs in {out}"
+              + (" (with win64 binaries)" if win64 else ""))
         for key, path in paths.items():
             ref = path.with_name(path.stem + "_ref.csv")
             status = "validation skipped" if args.no_validate else (
@@ -56,12 +97,13 @@ def _build(args) -> int:
 
 
 def _problems(paths) -> dict:
-    from fmpy.validation import validate_fmu
+    from fmus.package import check_fmu
 
-    return {Path(p): validate_fmu(str(p)) for p in paths}
+    return {Path(p): check_fmu(p) for p in paths}
 
 
 def _validate(args) -> int:
+    _progress(args.quiet)
     missing = [p for p in args.fmus if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"no such FMU file: {', '.join(map(str, missing))}")
