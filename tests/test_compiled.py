@@ -113,3 +113,106 @@ def test_one_library_cache_serves_evaluators_and_fmus(tmp_path, monkeypatch):
     assert fmu.parent.parent == tmp_path / "fmu"
     assert list((tmp_path / "lib").glob("Filter2-*/Filter2.so"))                       # compiled in the same cache
     assert not list(fmu.parent.glob("*.so"))
+
+
+# -- build flags per target ------------------------------------------------------------------------
+
+def _tool(name):
+    import shutil
+
+    path = shutil.which(name)
+    if path is None:
+        pytest.skip(f"{name} (binutils) is needed to inspect a shared library")
+    return path
+
+
+def _dynamic_symbols(lib) -> set:
+    import subprocess
+
+    out = subprocess.run([_tool("nm"), "-D", "--defined-only", str(lib)], capture_output=True, text=True,
+                         check=True).stdout
+    return {line.split()[-1] for line in out.splitlines() if line.strip()}
+
+
+def _calls(lib) -> list[str]:
+    import re
+    import subprocess
+
+    text = subprocess.run([_tool("objdump"), "-d", str(lib)], capture_output=True, text=True, check=True).stdout
+    return re.findall(r"\bcall\w*\s+[0-9a-f]+\s+<([^>]+)>", text)
+
+
+def test_native_library_exports_the_batch_drivers_only_and_inlines_casadi_helpers(tmp_path, monkeypatch):
+    """The issue's 24 calls of casadi_sq through the PLT: gone with -fvisibility=hidden -fno-semantic-interposition."""
+    monkeypatch.setenv("PGK_COSIM_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("sqsum", [x], [ca.vertcat(x[0] ** 2 + x[1] ** 2, x[2] ** 2 * x[0] ** 2)])
+    ev = compiled.compile_functions({"f": f}, "inline_probe")["f"]
+    np.testing.assert_allclose(ev.call1(np.array([1.0, 2.0, 3.0]))[0], [5.0, 9.0], rtol=1e-15)
+    (lib,) = (tmp_path / "lib").glob("inline_probe-*/inline_probe.so")
+    source = next((tmp_path / "lib").glob("inline_probe-*/src/inline_probe.c")).read_text()
+    assert "casadi_sq(" in source                                    # the generated C calls the helper
+    helper = "inline_probe_sq"                                       # casadi_sq, prefixed by CasADi
+    assert _dynamic_symbols(lib) == {"sqsum_batch"}
+    assert not [c for c in _calls(lib) if helper in c]
+    # the same C with the flags used before (global helpers in a -fPIC library): called through the PLT
+    before = compiled.compile_shared([lib.parent / "src" / "inline_probe.c"], tmp_path / "before.so")
+    assert helper in _dynamic_symbols(before)
+    assert f"{helper}@plt" in _calls(before)
+
+
+def test_target_flags_are_explicit(monkeypatch):
+    native, portable = compiled.target_flags("native"), compiled.target_flags("portable")
+    assert {"-O3", "-march=native", "-fno-semantic-interposition", "-fvisibility=hidden"} <= set(native)
+    # fast-math without -ffinite-math-only: the compiler may not assume that NaN and inf are absent
+    assert "-funsafe-math-optimizations" in native
+    assert not {"-ffast-math", "-ffinite-math-only"} & set(native) and "-ffinite-math-only" not in portable
+    assert "-march=native" not in portable and set(compiled.BASELINE_ISA) <= set(portable)
+    assert "-march=native" not in compiled.target_flags("win64")
+    with pytest.raises(ValueError, match=r"build target must be one of \('native', 'portable', 'win64'\), got 'arm'"):
+        compiled.target_flags("arm")
+
+
+def test_native_cache_key_holds_the_host_cpu(tmp_path, monkeypatch):
+    monkeypatch.setenv("PGK_COSIM_CACHE", str(tmp_path))
+    native = compiled.toolchain("native")
+    assert "__x86_64__" in native or "__aarch64__" in native
+    import pathlib
+
+    flags = pathlib.Path("/proc/cpuinfo").read_text() if pathlib.Path("/proc/cpuinfo").is_file() else ""
+    if " avx2 " in flags:                                   # the host's ISA is in the key, not in the portable one
+        assert "__AVX2__" in native and "__AVX2__" not in compiled.toolchain("portable")
+    sources = {"k.c": "double k_twice(double x) { return 2.0 * x; }\n"}
+    here = compiled.compiled_library("k", sources, target="native")
+    real = compiled._compiler_identity
+
+    def other_cpu(compiler, flags):                         # the same cache seen from another CPU
+        text = real(compiler, flags)
+        return text + "\n#define __OTHER_CPU__ 1" if "-march=native" in flags else text
+
+    monkeypatch.setattr(compiled, "_compiler_identity", other_cpu)
+    there = compiled.compiled_library("k", sources, target="native")
+    assert there != here and there.parent.parent == here.parent.parent
+    assert compiled.compiled_library("k", sources, target="portable") not in (here, there)
+
+
+def test_nan_and_inf_still_reach_the_callers_of_the_native_library(robot):
+    """-funsafe-math-optimizations must not fold away the NaN of an unreachable pose or an inf input."""
+    from symbolic.errors import WorkspaceError
+
+    z = np.zeros(6)
+    prm = (np.array([robot.params.payload_mass]), robot.params.viscous, robot.params.coulomb)
+    far = np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0])                   # beyond every rod's reach
+    ev = robot.evaluators
+    assert np.isnan(ev["ik"].call1(far)[0]).all()
+    assert not np.isfinite(ev["inverse_dynamics"].call1(far, z, z, *prm)[0]).any()
+    bad = robot.params.home_pose.copy()
+    bad[3] = np.nan
+    assert not np.isfinite(ev["inverse_dynamics"].call1(bad, z, z, *prm)[0]).any()
+    assert not np.isfinite(ev["forward_dynamics"].call1(robot.params.home_pose, z, np.full(6, np.inf), *prm)[0]).all()
+    with pytest.raises(WorkspaceError, match="leg 1 cannot reach pose"):
+        robot.ik(far)
+    with pytest.raises(WorkspaceError):
+        robot.inverse_dynamics(far, z, z)
+    with pytest.raises(WorkspaceError):
+        robot.forward_dynamics(far, z, z)
