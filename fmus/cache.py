@@ -136,6 +136,7 @@ class CacheEntry:
         self.root = cache_dir() if root is None else Path(root)
         self.folder = self.root / kind / f"{name}-{key[:20]}"
         self._lock_path = self.root / kind / f".{name}-{key[:20]}.lock"
+        self._reported: set[str] = set()      # the artefacts already logged as unusable (one warning each)
 
     def __repr__(self) -> str:
         return f"CacheEntry({str(self.folder)!r})"
@@ -195,9 +196,13 @@ class CacheEntry:
             why = self._check(rel, files.get(rel), meta)
             if why is not None:
                 ok = False
-                if why not in ("not built", "built with other options"):
-                    log.warning("build cache: %s: %s; rebuilding it", self.folder / rel, why)
+                self._report(rel, why)
         return ok
+
+    def _report(self, rel: str, why: str) -> None:
+        if why not in ("not built", "built with other options") and rel not in self._reported:
+            self._reported.add(rel)
+            log.warning("build cache: %s: %s; rebuilding it", self.folder / rel, why)
 
     # -- writing ---------------------------------------------------------------------------------
     @contextlib.contextmanager
@@ -221,7 +226,12 @@ class CacheEntry:
                 for child in list(self.folder.iterdir()):
                     _remove(child)
                 files = {}
-            bad = [rel for rel, rec in files.items() if self._check(rel, rec, None) is not None]
+            bad = []
+            for rel, record in files.items():
+                why = self._check(rel, record, None)
+                if why is not None:
+                    self._report(rel, why)
+                    bad.append(rel)
             if bad:
                 for rel in bad:
                     _remove(self.folder / rel)
