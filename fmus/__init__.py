@@ -7,9 +7,13 @@ Any CasADi model becomes a standard FMU through one entry point:
    :class:`Signal` (name, unit, start, min, max, description) per scalar of x, u, p and y, the unit
    any string of the vocabulary :mod:`symbolic.units` (``"N.m/A"``, ``"m/s^2"`` -> ``"m/s2"``),
    optionally a validity hook ``valid(x, u, p) -> margins`` (valid iff all ``>= 0``);
-2. ``build_fmu(model, fmi_version=2 or 3, out_dir=None) -> Path`` compiles it (:mod:`fmus.codegen`,
-   cached by content hash in ``fmus.codegen.cache_dir()``), zips it (:mod:`fmus.package`) and writes
-   a golden reference CSV beside it (:mod:`fmus.build` orchestrates).
+2. ``build_fmu(model, fmi_version=2 or 3, out_dir=None, win64=False) -> Path`` compiles it
+   (:mod:`fmus.codegen`, for a documented baseline ISA), zips it with its C sources and their build
+   description (:mod:`fmus.package`), so that other tools can rebuild the binary, and writes a golden
+   reference CSV beside it (:mod:`fmus.build` orchestrates). Everything is kept in a verified,
+   content-addressed cache (:mod:`fmus.cache`, ``$PGK_COSIM_CACHE`` or ``~/.cache/pgk-cosim``) that
+   rebuilds a damaged artefact instead of using it; each long stage logs one line on the ``fmus.*``
+   loggers.
 
 Example: a damped pendulum (the same path serves ``PAM2_Plant`` and ``NARX_<name>``)::
 
@@ -45,8 +49,9 @@ The 6-PGK FMUs (:mod:`fmus.models.pgk6`)::
 
     from fmus.models.pgk6 import build_pgk6_fmus
     paths = build_pgk6_fmus(robot=None, fmi_versions=(2, 3), out_dir=None)
-    # {"PGK6_Plant_fmi2": Path, "PGK6_Plant_fmi3": Path,
-    #  "PGK6_InverseDynamics_fmi2": Path, "PGK6_InverseDynamics_fmi3": Path}
+    # {"PGK6_Plant_fmi2": Path(".../PGK6_Plant_PGK_A_fmi2.fmu"), "PGK6_Plant_fmi3": Path,
+    #  "PGK6_InverseDynamics_fmi2": Path, "PGK6_InverseDynamics_fmi3": Path}: keys by role,
+    #  file and model names with the robot's tag
 
 A trained NARX network (weights dict) as ``NARX_<name>``, delay line as FMU state (:mod:`fmus.models.narx`)::
 
