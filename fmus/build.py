@@ -222,18 +222,33 @@ def build_fmu(model: FmuModel, fmi_version: int = 2, out_dir: str | Path | None 
     >>> sorted(n for n in zipfile.ZipFile(path).namelist() if not n.startswith("sources/"))
     ['binaries/x86_64-linux/Lag.so', 'documentation/index.html', 'documentation/reference.csv', 'modelDescription.xml']
     """
+    _check(model, (fmi_version,), win64)
+    out = None if out_dir is None else output_folder(out_dir)
+    return _build(model, fmi_version, out, golden, win64, _sources(model, _platforms(win64)))
+
+
+def _platforms(win64: bool) -> tuple[str, ...]:
+    return ("linux", "win64") if win64 else ("linux",)
+
+
+def _check(model, versions, win64: bool) -> None:
+    """The arguments of a build, checked before any work."""
     if not isinstance(model, FmuModel):
         raise ValueError(f"model must be an FmuModel, got {type(model).__name__}")
-    if fmi_version not in (2, 3):
-        raise ValueError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
-    out = None if out_dir is None else output_folder(out_dir)
-    platforms = ("linux", "win64") if win64 else ("linux",)
+    for v in versions:
+        if v not in (2, 3):
+            raise ValueError(f"fmi_version must be 2 or 3, got {v!r}")
     if win64 and cross_compiler("win64") is None:
         raise RuntimeError("win64=True needs the mingw-w64 cross compiler x86_64-w64-mingw32-gcc "
                            "(Debian package gcc-mingw-w64-x86-64)")
-    sources, digest = _sources(model, platforms)
+
+
+def _build(model: FmuModel, fmi_version: int, out: Path | None, golden: bool, win64: bool,
+           prepared: tuple[dict[str, str], str]) -> Path:
+    """:func:`build_fmu` from the generated sources and their digest (:func:`_sources`)."""
+    sources, digest = prepared
     token = _token(digest)
-    sources["model_config.h"] = sources["model_config.h"].replace("{token}", token)
+    sources = dict(sources, **{"model_config.h": sources["model_config.h"].replace("{token}", token)})
     entry = CacheEntry("fmu", model.name, digest)
     key = f"{model.name}_fmi{fmi_version}"
     fmu_rel, ref_rel, golden_rel = f"{key}.fmu", f"{key}_ref.csv", f"{model.name}_ref.csv"
@@ -292,4 +307,7 @@ def build_fmus(model: FmuModel, fmi_versions=(2, 3), out_dir: str | Path | None 
     versions = tuple(fmi_versions)
     if not versions or any(v not in (2, 3) for v in versions):
         raise ValueError(f"fmi_versions must be a non-empty subset of (2, 3), got {fmi_versions!r}")
-    return {f"{model.name}_fmi{v}": build_fmu(model, v, out_dir, win64=win64) for v in versions}
+    _check(model, versions, win64)
+    out = None if out_dir is None else output_folder(out_dir)
+    prepared = _sources(model, _platforms(win64))          # the C is generated once for every version
+    return {f"{model.name}_fmi{v}": _build(model, v, out, True, win64, prepared) for v in versions}
