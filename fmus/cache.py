@@ -110,7 +110,7 @@ def _make_folder(path: Path, root: Path) -> None:
     current = root
     for part in rel.parts:
         current = current / part
-        if os.path.lexists(current) and not (current.is_dir() and not current.is_symlink()):
+        if os.path.lexists(current) and not current.is_dir():     # a link to a folder is a folder
             log.warning("build cache: %s is not a folder; removing it and rebuilding", current)
             _remove(current)
         current.mkdir(exist_ok=True)

@@ -183,6 +183,16 @@ def test_a_file_where_a_cache_folder_belongs_is_replaced(cache, where, caplog):
     assert target.is_dir()
 
 
+def test_a_cache_folder_that_is_a_link_to_a_folder_is_kept(cache, tmp_path, caplog):
+    """A user may move part of the cache elsewhere and link it: that is a folder, not a wrong type."""
+    elsewhere = tmp_path / "elsewhere"
+    shutil.move(str(cache / "lib"), elsewhere)
+    (cache / "lib").symlink_to(elsewhere, target_is_directory=True)
+    with caplog.at_level(logging.WARNING, logger="fmus.cache"):
+        _check_library()
+    assert _warnings(caplog) == "" and (cache / "lib").is_symlink()
+
+
 def test_a_manifest_of_another_key_is_not_trusted(cache, caplog):
     manifest = _artefact(cache, "lib manifest")
     data = json.loads(manifest.read_text())
