@@ -1,4 +1,4 @@
-"""C generation, the compiler and its flags per target, and the cached compiled libraries: the one way generated C is built.
+"""C generation, the compiler and its flags per target, the cached compiled libraries: the one way C is built.
 
 This is where the build writes files and runs processes (:mod:`symbolic` never does): CasADi's
 code generator emits each Function (built with common subexpression elimination, ``cse=True``)
@@ -57,7 +57,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from fmus.cache import CacheEntry, cache_dir, content_hash
+from fmus.cache import CacheEntry, cache_dir, content_hash  # cache_dir, content_hash: re-exported (were defined here)
 
 __all__ = [
     "cache_dir",

@@ -52,7 +52,7 @@ _SUFFIX = {"linux": ".so", "win64": ".dll"}
 
 
 def platform_folder(fmi_version: int, platform: str = "linux") -> str:
-    """``binaries/<folder>`` of ``platform``: ``linux64`` / ``x86_64-linux`` (the host) or ``win64`` / ``x86_64-windows``."""
+    """``binaries/<folder>`` of ``platform``: ``linux64`` / ``x86_64-linux`` (host), ``win64`` / ``x86_64-windows``."""
     if platform == "linux" and sys.platform != "linux":
         raise RuntimeError(f"FMU builds are implemented for Linux x86_64, not {sys.platform}")
     if platform not in PLATFORMS:

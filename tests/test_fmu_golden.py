@@ -132,8 +132,8 @@ def test_golden_files_are_the_short_standard_runs():
     from fmus.models.pam2 import pam2_model
     from fmus.models.pgk6 import inverse_dynamics_model, plant_model
 
-    assert sorted(p.name for p in GOLDEN.glob("*.csv")) == sorted([f"{m}_ref.csv" for m in MODELS]
-                                                                  + ["PAM2_Plant_step_ref.csv", "PGK6_Plant_step_ref.csv"])
+    steps = ["PAM2_Plant_step_ref.csv", "PGK6_Plant_step_ref.csv"]
+    assert sorted(p.name for p in GOLDEN.glob("*.csv")) == sorted([f"{m}_ref.csv" for m in MODELS] + steps)
     for role, model in zip(MODELS, (plant_model(), inverse_dynamics_model(), pam2_model())):
         cols, data = parse_reference((GOLDEN / f"{role}_ref.csv").read_text())   # named by role, not robot
         t0, t1, h = model.default_experiment

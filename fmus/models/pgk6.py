@@ -1,4 +1,4 @@
-"""The two 6-PGK FMUs, ``PGK6_Plant_<robot>`` and ``PGK6_InverseDynamics_<robot>``, as :class:`~fmus.model.FmuModel` objects.
+"""The two 6-PGK FMUs, ``PGK6_Plant_<robot>`` and ``PGK6_InverseDynamics_<robot>``, as FmuModel objects.
 
 Both are built from the named casadi Functions of :class:`symbolic.pgk6.Robot` (any robot TOML):
 the geometry is fixed at build time, the payload mass and the actuator friction are tunable
