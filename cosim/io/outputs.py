@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_write_bytes", "atomic_output_dir", "output_path", "relocate", "write_json", "write_markdown",
+__all__ = ["atomic_write_bytes", "atomic_output_dir", "check_output_dir", "output_path", "relocate", "write_json", "write_markdown",
            "jsonable", "MARK"]
 
 #: Written into a folder that :func:`atomic_output_dir` built as a whole; only such a folder is ever replaced.
@@ -87,6 +87,26 @@ def _replaceable(out: Path) -> bool:
     cwd = Path.cwd().resolve()
     target = out.resolve()
     return not (cwd == target or target in cwd.parents)
+
+
+def check_output_dir(out: str | Path, what: str = "output folder") -> Path:
+    """``out`` as a :class:`~pathlib.Path` once it is known that it can become a folder: call it before long work.
+
+    Raises
+    ------
+    NotADirectoryError
+        ``out``, or a folder above it, exists and is not a folder; the message starts with ``what``
+        (e.g. ``"--out"``).
+    """
+    out = Path(out)
+    for p in (out, *Path(os.path.abspath(out)).parents):
+        if p.exists():
+            if not p.is_dir():
+                which = "" if p == out else f" (its parent {str(p)!r} is a file)"
+                raise NotADirectoryError(f"{what} {str(out)!r} must be a folder (created if missing), but it "
+                                         f"{'is a file' if p == out else 'cannot be made'}{which}")
+            break
+    return out
 
 
 @contextlib.contextmanager

@@ -11,10 +11,22 @@ from pathlib import Path
 
 from cosim.io.outputs import atomic_write_bytes
 
-__all__ = ["PALETTE", "new_figure", "save_figure"]
+__all__ = ["PALETTE", "new_figure", "save_figure", "series_colors"]
 
 #: Okabe-Ito colours (safe for the common colour-vision deficiencies), black first.
 PALETTE = ("#000000", "#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7")
+
+
+def series_colors(n: int, highlight: int | None = None) -> list[str]:
+    """``n`` distinct colours of :data:`PALETTE` for series that share an axis; the series ``highlight``
+    gets vermillion, as the paper draws its training trajectory in red."""
+    # orange (next to vermillion) and yellow (faint on white) come last
+    order = ["#000000", "#56B4E9", "#009E73", "#0072B2", "#CC79A7", "#E69F00", "#F0E442"]
+    colors = [order[k % len(order)] for k in range(n)]
+    if highlight is not None:
+        rest = iter(order)
+        colors = ["#D55E00" if k == highlight else next(rest) for k in range(n)]
+    return colors
 
 
 def new_figure(nrows: int = 1, ncols: int = 1, **kwargs):

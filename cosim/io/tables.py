@@ -1,9 +1,10 @@
 """Tables of named signals, the one data-file dialect: CSV with ``name [unit]`` headers, and NPZ, read and written here.
 
 CSV layout: one header line of ``name [unit]`` fields (``[-]`` for dimensionless), then one row per
-sample, comma-separated, full double precision. NPZ layout: one array per signal name, plus a
-``__units__`` array of ``name=unit`` strings. Both are written to a temporary file first and then
-renamed, so an interrupted write never leaves a partial file.
+sample (at least one), comma-separated, full double precision. NPZ layout: one numeric array per
+signal name, plus a ``__units__`` array of ``name=unit`` strings; other ``__name__`` arrays are
+metadata, not signals. Both are written to a temporary file first and then renamed, so an
+interrupted write never leaves a partial file.
 
 >>> import tempfile
 >>> path = Path(tempfile.mkdtemp()) / "run.csv"
@@ -19,13 +20,14 @@ from __future__ import annotations
 
 import io
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from cosim.io.outputs import atomic_write_bytes
 
-__all__ = ["write_csv", "read_table", "write_npz"]
+__all__ = ["write_csv", "read_table", "write_npz", "read_npz_meta"]
 
 _HEADER = re.compile(r"^\s*(?P<name>[^\[\]]+?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
 
@@ -54,12 +56,15 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], units: dict[str,
     return atomic_write_bytes(Path(path), buf.getvalue().encode())
 
 
-def write_npz(path: str | Path, columns: dict[str, np.ndarray], units: dict[str, str] | None = None) -> Path:
-    """Write ``columns`` (any shapes) into one NPZ file, with their units."""
+def write_npz(path: str | Path, columns: dict[str, np.ndarray], units: dict[str, str] | None = None,
+              meta: dict[str, str] | None = None) -> Path:
+    """Write ``columns`` (any shapes) into one NPZ file, with their units and, if given, ``meta``
+    (strings such as the robot's name) as a ``__meta__`` array of ``key=value`` strings (:func:`read_npz_meta`)."""
     units = units or {}
+    extra = {} if not meta else {"__meta__": np.array([f"{k}={v}" for k, v in meta.items()])}
     buf = io.BytesIO()
     np.savez(buf, **{k: np.asarray(v) for k, v in columns.items()},
-             __units__=np.array([f"{k}={units.get(k, '-')}" for k in columns]))
+             __units__=np.array([f"{k}={units.get(k, '-')}" for k in columns]), **extra)
     return atomic_write_bytes(Path(path), buf.getvalue())
 
 
@@ -71,21 +76,24 @@ def read_table(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str]]
     FileNotFoundError
         No such file.
     ValueError
-        An unknown extension, a malformed header, duplicate names or non-numeric data; the
-        message names the file and the column.
+        An unknown extension, a file that is not UTF-8 text (CSV) or not an NPZ archive, a
+        malformed header or ``__units__`` entry, duplicate names, no data rows, non-numeric or
+        ragged data, or an NPZ array that is not numeric; the message names the file and the
+        column.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"data file not found: {path}")
     if path.suffix.lower() == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            cols = {k: z[k] for k in z.files if k != "__units__"}
-            units = dict(s.split("=", 1) for s in z["__units__"]) if "__units__" in z.files else {}
-        return cols, units
+        return _read_npz(path)
     if path.suffix.lower() != ".csv":
         raise ValueError(f"{path}: expected a .csv or .npz file")
-    with path.open() as fh:
-        header = fh.readline().strip()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a text (UTF-8) CSV file: {exc.reason} at byte {exc.start}") from None
+    lines = text.lstrip("\ufeff").splitlines()
+    header = lines[0].strip() if lines else ""
     names, units = [], {}
     for field in header.split(","):
         m = _HEADER.match(field)
@@ -96,10 +104,86 @@ def read_table(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, str]]
             raise ValueError(f"{path}: duplicate column {name!r}")
         names.append(name)
         units[name] = m.group("unit") or "-"
+    rows = [line for line in lines[1:] if line.strip()]
+    if not rows:
+        raise ValueError(f"{path}: no data rows under the header {header!r}")
     try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        data = np.loadtxt(rows, delimiter=",", comments=None, ndmin=2, dtype=float)
     except ValueError as exc:
-        raise ValueError(f"{path}: non-numeric or ragged data: {exc}") from exc
-    if data.size and data.shape[1] != len(names):
+        _raise_row_error(path, rows, names)
+        raise ValueError(f"{path}: non-numeric or ragged data: {exc}") from None
+    if data.shape[1] != len(names):
         raise ValueError(f"{path}: {len(names)} header columns but {data.shape[1]} data columns")
     return {n: data[:, i] for i, n in enumerate(names)}, units
+
+
+def read_npz_meta(path: str | Path) -> dict[str, str]:
+    """The ``__meta__`` strings of an NPZ file written by :func:`write_npz` (``{}`` if it has none).
+
+    Raises
+    ------
+    ValueError
+        Not an NPZ file, or a ``__meta__`` array that is not ``key=value`` strings.
+    """
+    path = Path(path)
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{path}: not a valid NPZ file (not a zip archive of .npy arrays)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            entries = z["__meta__"] if "__meta__" in z.files else None
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{path}: not a valid NPZ file: {exc}") from None
+    if entries is None:
+        return {}
+    if entries.dtype.kind != "U" or entries.ndim != 1 or not all("=" in e for e in entries.tolist()):
+        raise ValueError(f"{path}: __meta__ must be a 1-D array of 'key=value' strings")
+    return dict(e.split("=", 1) for e in entries.tolist())
+
+
+def _raise_row_error(path: Path, rows: list[str], names: list[str]) -> None:
+    """Raise the error that names the first row and column numpy could not read (if this finds it)."""
+    for k, line in enumerate(rows):
+        fields = line.split(",")
+        if len(fields) != len(names):
+            raise ValueError(f"{path}: data row {k + 1} has {len(fields)} fields, the header {len(names)} columns")
+        for j, value in enumerate(fields):
+            try:
+                float(value)
+            except ValueError:
+                raise ValueError(f"{path}: data row {k + 1}, column {names[j]!r}: {value.strip()[:40]!r} is not a "
+                                 f"number") from None
+
+
+def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """The arrays of an NPZ file and the units of its ``__units__`` array, every entry checked."""
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{path}: not a valid NPZ file (not a zip archive of .npy arrays)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {}
+            for k in z.files:
+                try:
+                    arrays[k] = z[k]
+                except ValueError as exc:  # an object array: numpy would need pickle to read it
+                    raise ValueError(f"{path}: array {k!r} is not a plain numeric array ({exc})") from None
+    except ValueError:
+        raise
+    except (OSError, EOFError, KeyError, zipfile.BadZipFile, RuntimeError, NotImplementedError) as exc:
+        raise ValueError(f"{path}: not a valid NPZ file: {type(exc).__name__}: {exc}") from None
+    units_entries = arrays.pop("__units__", None)
+    for k in [k for k in arrays if k.startswith("__") and k.endswith("__")]:
+        del arrays[k]  # other metadata (e.g. the __robot__ of trajectories.npz) is not a signal
+    units = {}
+    if units_entries is not None:
+        if units_entries.dtype.kind != "U" or units_entries.ndim != 1:
+            raise ValueError(f"{path}: __units__ must be a 1-D array of 'name=unit' strings, got dtype "
+                             f"{units_entries.dtype} and shape {units_entries.shape}")
+        for entry in units_entries.tolist():
+            if "=" not in entry:
+                raise ValueError(f"{path}: __units__ entry {entry!r} is not 'name=unit'")
+            name, unit = entry.split("=", 1)
+            units[name] = unit
+    for k, a in arrays.items():
+        if a.dtype.kind not in "biuf":
+            raise ValueError(f"{path}: array {k!r} has dtype {a.dtype}; expected numbers")
+    return arrays, units

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.io.outputs import atomic_output_dir, relocate
-from cosim.io.plots import new_figure, save_figure
+from cosim.io.plots import new_figure, save_figure, series_colors
 from cosim.io.tables import read_table, write_csv, write_npz
 from symbolic.conventions import ACC_UNITS, N_LEGS, POSE_NAMES, POSE_UNITS, VEL_UNITS
 from symbolic.pgk6.trajectories import Trajectory
@@ -36,8 +36,12 @@ def trajectory_columns(traj: Trajectory) -> tuple[dict[str, np.ndarray], dict[st
     return cols, dict(_COLUMN_UNITS)
 
 
-def write_trajectories(trajs: list[Trajectory], out_dir: str | Path) -> list[Path]:
-    """Write ``<name>.csv`` per trajectory and one ``trajectories.npz`` (arrays stacked ``(6, N, ...)``)."""
+def write_trajectories(trajs: list[Trajectory], out_dir: str | Path, robot=None) -> list[Path]:
+    """Write ``<name>.csv`` per trajectory and one ``trajectories.npz`` (arrays stacked ``(6, N, ...)``).
+
+    ``robot`` (the :class:`~symbolic.pgk6.RobotParameters` the trajectories were computed for) is
+    recorded in the NPZ's metadata as ``robot`` (its name and fingerprint), ``robot_name`` and
+    ``robot_fingerprint``, so that a study run on the file names the robot."""
     out_dir = Path(out_dir)
     written = []
     for tr in trajs:
@@ -46,16 +50,18 @@ def write_trajectories(trajs: list[Trajectory], out_dir: str | Path) -> list[Pat
     stacked = {"t": trajs[0].t, "elevation": np.array([tr.elevation for tr in trajs]),
                **{key: np.stack([g[k] for g in map(_groups, trajs)])
                   for k, key in enumerate(("pose", "vel", "acc", "q", "Qm"))}}
-    written.append(write_npz(out_dir / "trajectories.npz", stacked, _STACKED_UNITS))
+    meta = None if robot is None else {"robot": robot.label, "robot_name": robot.name,
+                                       "robot_fingerprint": robot.digest()}
+    written.append(write_npz(out_dir / "trajectories.npz", stacked, _STACKED_UNITS, meta=meta))
     return written
 
 
 def export_trajectories(trajs: list[Trajectory], out: str | Path, *, plots: bool = True,
-                        highlight: int = 2) -> list[Path]:
+                        highlight: int = 2, robot=None) -> list[Path]:
     """Write the tables of :func:`write_trajectories` and, with ``plots``, the figures of
     :func:`plot_trajectories` into ``out``, all or nothing (:func:`cosim.io.atomic_output_dir`)."""
     with atomic_output_dir(out) as tmp:
-        files = write_trajectories(trajs, tmp)
+        files = write_trajectories(trajs, tmp, robot=robot)
         if plots:
             files += plot_trajectories(trajs, tmp, highlight=highlight)
     return relocate(files, tmp, out)
@@ -95,34 +101,44 @@ def load_trajectory(path: str | Path) -> Trajectory:
 def plot_trajectories(trajs: list[Trajectory], out_dir: str | Path, highlight: int = 2) -> list[Path]:
     """PNG figures: ``fig2_pose.png`` (q_p per coordinate, like Fig. 2), ``fig3_motor_forces.png``
     (Q_m per motor, like Fig. 3) and ``fig2_path3d.png`` (the six parallel 3-D paths).
-    The trajectory ``highlight`` (the training one) is drawn in red, as in the paper."""
+
+    Every trajectory has its own colour (:func:`cosim.io.plots.series_colors`) and a legend entry
+    with its elevation; the trajectory ``highlight`` (the training one) is drawn in vermillion and
+    thicker, as the paper draws it in red."""
     out_dir = Path(out_dir)
-    colors = ["0.55"] * len(trajs)
-    colors[highlight] = "tab:red"
+    colors = series_colors(len(trajs), highlight)
+
+    def label(k, tr):
+        return f"{tr.name} (Z = {tr.elevation:.2f} m)" + (", training" if k == highlight else "")
 
     def grid(title, data, labels, fname):
-        fig, axes = new_figure(3, 2, figsize=(10, 8), sharex=True)
+        fig, axes = new_figure(3, 2, figsize=(11, 8.5), sharex=True)
         for j, ax in enumerate(axes.T.ravel()):
             for k, tr in enumerate(trajs):
-                ax.plot(tr.t, data(tr)[:, j], color=colors[k], lw=1.6 if k == highlight else 0.9)
+                ax.plot(tr.t, data(tr)[:, j], color=colors[k], lw=1.8 if k == highlight else 1.0,
+                        label=label(k, tr), zorder=3 if k == highlight else 2)
             ax.set_ylabel(labels[j])
             ax.grid(alpha=0.3)
         for ax in axes[-1]:
             ax.set_xlabel("t [s]")
+        handles, names = axes[0, 0].get_legend_handles_labels()
+        fig.legend(handles, names, loc="lower center", ncol=3, fontsize=8, frameon=False)
         fig.suptitle(title)
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0.07, 1, 1))
         return save_figure(fig, out_dir / fname, dpi=110)
 
     paths = [grid("Generalized coordinates of the manipulated object (cf. Fig. 2)", lambda tr: tr.pose,
                   [f"{n} [{u}]" for n, u in zip(POSE_NAMES, POSE_UNITS)], "fig2_pose.png"),
              grid("Generalized motor forces (cf. Fig. 3)", lambda tr: tr.Qm,
                   [f"Qm_{i} [N]" for i in _LEGS], "fig3_motor_forces.png")]
-    fig, ax = new_figure(figsize=(6, 6), subplot_kw={"projection": "3d"})
+    fig, ax = new_figure(figsize=(7, 6.5), subplot_kw={"projection": "3d"})
     for k, tr in enumerate(trajs):
-        ax.plot(tr.pose[:, 0], tr.pose[:, 1], tr.pose[:, 2], color=colors[k], lw=1.5 if k == highlight else 0.9)
+        ax.plot(tr.pose[:, 0], tr.pose[:, 1], tr.pose[:, 2], color=colors[k], lw=1.8 if k == highlight else 1.0,
+                label=label(k, tr))
     ax.set_xlabel(f"X [{POSE_UNITS[0]}]")
     ax.set_ylabel(f"Y [{POSE_UNITS[1]}]")
     ax.set_zlabel(f"Z [{POSE_UNITS[2]}]")
     ax.set_title("Platform paths on six parallel surfaces")
+    ax.legend(fontsize=7, loc="upper left")
     paths.append(save_figure(fig, out_dir / "fig2_path3d.png", dpi=110))
     return paths
