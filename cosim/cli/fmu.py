@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
 import json
+import zipfile
 from pathlib import Path
+
+from cosim.cli._common import HelpFormatter, output_folder
 
 __all__ = ["add_parser"]
 
@@ -16,9 +18,9 @@ def add_parser(subparsers) -> None:
     build = sub.add_parser(
         "build",
         help="build PGK6_Plant and PGK6_InverseDynamics FMUs, each with its golden reference CSV",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
-    build.add_argument("--robot", type=Path, default=None, help="robot TOML (default: shipped PGK-A)")
+    build.add_argument("--robot", type=Path, default=None, help="robot TOML (default: the shipped PGK-A)")
     build.add_argument("--fmi", type=int, nargs="+", choices=(2, 3), default=[2, 3], help="FMI major versions")
     build.add_argument("--out", type=Path, default=Path("dist"), help="output folder")
     build.add_argument("--no-validate", action="store_true", help="skip fmpy.validation.validate_fmu")
@@ -37,6 +39,7 @@ def _build(args) -> int:
 
     if args.robot is not None and not args.robot.is_file():
         raise FileNotFoundError(f"--robot: no such file {args.robot}")
+    output_folder(args.out)
     robot = Robot.default() if args.robot is None else Robot.from_toml(args.robot)
     with atomic_output_dir(args.out, merge=True) as tmp:  # other FMUs in the folder stay
         built = build_pgk6_fmus(robot=robot, fmi_versions=tuple(dict.fromkeys(args.fmi)), out_dir=tmp)
@@ -61,13 +64,22 @@ def _build(args) -> int:
 def _problems(paths) -> dict:
     from fmpy.validation import validate_fmu
 
-    return {Path(p): validate_fmu(str(p)) for p in paths}
+    def problems(path) -> list:
+        try:
+            return validate_fmu(str(path))
+        except Exception as exc:  # noqa: BLE001 - a zip that is no FMU makes fmpy fail in many ways
+            return [f"not a readable FMU: {type(exc).__name__}: {exc}"]
+
+    return {Path(p): problems(p) for p in paths}
 
 
 def _validate(args) -> int:
     missing = [p for p in args.fmus if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"no such FMU file: {', '.join(map(str, missing))}")
+    not_zip = [p for p in args.fmus if not zipfile.is_zipfile(p)]
+    if not_zip:
+        raise ValueError(f"not an FMU (an FMU is a zip archive): {', '.join(map(str, not_zip))}")
     problems = _problems(args.fmus)
     for path, found in problems.items():
         print(f"{path}: {'valid' if not found else f'{len(found)} problems'}")

@@ -10,15 +10,18 @@ may be left out (``:1500``, ``15s:``).
 
 from __future__ import annotations
 
-import argparse
+import re
+import socket
 import sys
 from pathlib import Path
 
-__all__ = ["add_parser", "run_identify", "run_study_command"]
+from cosim.cli._common import HelpFormatter, did_you_mean, output_folder, quiet
+
+__all__ = ["add_parser", "run_identify", "run_study_command", "check_scheduler"]
 
 
 def add_parser(subparsers) -> None:
-    fmt = argparse.ArgumentDefaultsHelpFormatter
+    fmt = HelpFormatter
     p = subparsers.add_parser(
         "identify", formatter_class=fmt,
         help="train a neural NARX model on columns of a CSV/NPZ file; write model.json/.npz, model.onnx, report.md",
@@ -37,7 +40,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--training", choices=("series-parallel", "parallel"), default="series-parallel",
                    help="batch methods: one-step (series-parallel) or free-run (parallel) training")
     p.add_argument("--learning-rate", type=float, default=0.25, help="gamma (online) or batch BP step")
-    p.add_argument("--max-iter", type=int, default=None, help="passes (online; None: 1) or iterations (None: 100)")
+    p.add_argument("--max-iter", type=int, default=None,
+                   help="passes (online; default 1) or iterations (bp, lm; default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
     p.add_argument("--train-range", default=None, help="training samples a:b or seconds as:bs (default: all)")
     p.add_argument("--validate-range", default=None, help="validation samples c:d or seconds cs:ds")
@@ -46,8 +50,8 @@ def add_parser(subparsers) -> None:
                    help="also build the network as FMUs NARX_<data stem> (FMI 2.0 and 3.0; the delay line is FMU "
                         "state), generated C with no runtime")
     p.add_argument("--sample-period", type=float, default=None,
-                   help="FMU sample period in s (default: the time column's step)")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+                   help="FMU sample period in s (default: the time column's step, rounded to the data's resolution)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (required)")
     p.set_defaults(func=run_identify)
 
     s = subparsers.add_parser(
@@ -59,17 +63,51 @@ def add_parser(subparsers) -> None:
     )
     s.add_argument("--out", type=Path, default=Path("out") / "study", help="output folder")
     s.add_argument("--data", type=Path, default=None,
-                   help="trajectories.npz from 'cosim model trajectories'; if omitted, computed from robot PGK-A")
+                   help="trajectories.npz from 'cosim model trajectories --robot ...' (default: computed from the "
+                        "shipped PGK-A)")
     s.add_argument("--scheduler", default="local",
                    help="'local' (start a local Dask cluster), 'sync' (in-process) or a scheduler address "
                         "tcp://host:port")
     s.add_argument("--quick", action="store_true", help="a small configuration that runs in seconds")
     s.add_argument("--activations", default="tanh,rbf", help="hidden-layer types to study")
-    s.add_argument("--weight-sets", type=int, default=None, help="number of initial weight sets (None: the paper's 20)")
+    s.add_argument("--weight-sets", type=int, default=None,
+                   help="number of initial weight sets (default: the paper's 20, 4 with --quick)")
     s.add_argument("--scaling", choices=("envelope", "training"), default="envelope",
                    help="min-max scaling from all trajectories (operating envelope) or the training one alone")
-    s.add_argument("--no-progress", action="store_true", help="no progress bars")
+    s.add_argument("--no-progress", action="store_true", help="no progress bars (-q also hides them)")
     s.set_defaults(func=run_study_command)
+
+
+_ADDRESS = re.compile(r"^(?P<scheme>tcp|tls)://(?P<host>\[[^\]]+\]|[^:/\s]+):(?P<port>\d{1,5})/?$")
+
+
+def check_scheduler(text: str, timeout: float = 5.0) -> str:
+    """``--scheduler`` checked before the study starts: ``local``, ``sync``, or a reachable ``tcp://host:port``.
+
+    Raises
+    ------
+    ValueError
+        Neither keyword nor an address of that form (with "did you mean" for a mistyped keyword).
+    ConnectionError
+        Nothing answers at the address within ``timeout`` seconds.
+    """
+    if text in ("local", "sync"):
+        return text
+    m = _ADDRESS.match(text)
+    if not m:
+        raise ValueError(f"--scheduler must be 'local', 'sync' or a Dask scheduler address tcp://HOST:PORT, got "
+                         f"{text!r}" + did_you_mean(text, ("local", "sync")))
+    host, port = m.group("host").strip("[]"), int(m.group("port"))
+    if not 0 < port < 65536:
+        raise ValueError(f"--scheduler {text!r}: the port must be in 1..65535, got {port}")
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise ConnectionError(f"--scheduler {text!r}: no Dask scheduler answers there "
+                              f"({exc.strerror or exc}); start one with 'dask scheduler', or use --scheduler local") \
+            from None
+    return text
 
 
 def _ints(text: str, name: str) -> list[int] | int:
@@ -89,6 +127,9 @@ def run_identify(args) -> int:
     from cosim.identification.narx import NARX
     from cosim.identification.workflow import fmu_name, identify
 
+    if not args.data.is_file():
+        raise FileNotFoundError(f"data file not found: {args.data}")
+    output_folder(args.out)
     estimator = NARX(
         input_lags=_ints(args.input_lags, "--input-lags"), output_lags=_ints(args.output_lags, "--output-lags"),
         input_delay=_ints(args.input_delay, "--input-delay"), hidden=args.hidden, activation=args.activation,
@@ -113,13 +154,24 @@ def run_study_command(args) -> int:
     from cosim.identification.study.algorithm import StudyConfig, load_paper_data, quick_config, run_study
     from cosim.identification.study.report import write_report
 
+    scheduler = check_scheduler(args.scheduler)
+    output_folder(args.out)
+    if args.data is not None and not args.data.is_file():
+        raise FileNotFoundError(f"--data: trajectory file not found: {args.data}")
     acts = tuple(a.strip() for a in args.activations.split(",") if a.strip())
+    unknown = [a for a in acts if a not in ("tanh", "rbf")]
+    if unknown or not acts:
+        raise ValueError(f"--activations must list tanh and/or rbf, got {args.activations!r}"
+                         + (did_you_mean(unknown[0], ("tanh", "rbf")) if unknown else ""))
+    if args.weight_sets is not None and args.weight_sets < 1:
+        raise ValueError(f"--weight-sets must be >= 1, got {args.weight_sets}")
     config = quick_config() if args.quick else StudyConfig()
     config = replace(config, activations=acts, scaling=args.scaling)
     if args.weight_sets is not None:
         config = replace(config, n_weight_sets=args.weight_sets)
     data = load_paper_data(args.data)
-    result = run_study(data, config, scheduler=args.scheduler, store=args.out, progress=not args.no_progress)
+    result = run_study(data, config, scheduler=scheduler, store=args.out,
+                       progress=not (args.no_progress or quiet(args)))
     report = write_report(result, args.out)
     for act, r in result.results.items():
         c = r.chosen

@@ -1,29 +1,60 @@
-"""``cosim model``: inspect a robot parameter set and write the paper's trajectories."""
+"""``cosim model``: write a new robot file, inspect a robot parameter set, and write the paper's trajectories."""
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
+
+from cosim.cli._common import HelpFormatter, output_folder
 
 __all__ = ["add_parser"]
 
 
 def add_parser(subparsers) -> None:
-    model = subparsers.add_parser("model", help="the 6-PGK robot model: info and trajectories")
+    model = subparsers.add_parser("model", help="the 6-PGK robot model: new, info and trajectories")
     sub = model.add_subparsers(dest="model_command", metavar="SUBCOMMAND", required=True)
 
-    info = sub.add_parser("info", help="print the robot's parameters and home-pose figures")
-    info.add_argument("--robot", type=Path, default=None, help="robot TOML (default: shipped PGK-A)")
+    from cosim.experiments.pgk6.model_info import NEW_ROBOT_DEFAULTS as d
+
+    new = sub.add_parser(
+        "new", formatter_class=HelpFormatter,
+        help="print a robot TOML in the geometry form (cosim model new --tilt 25 --rod 0.5 > my.toml)",
+        description="Print a robot parameter file in the geometry form: base and platform circles with paired "
+                    "legs, one rail tilt and one rod length, no vectors to compute. The file is validated and its "
+                    "home pose checked against the workspace before it is printed. Defaults are PGK-A's.")
+    new.add_argument("--name", default=d["name"], help="the robot's name (used in reports and FMU names)")
+    new.add_argument("--base-radius", type=float, default=d["base_radius"], help="radius of the base points [m]")
+    new.add_argument("--base-pair-angle", type=float, default=d["base_pair_angle_deg"],
+                     help="legs 2k+1, 2k+2 of the base at azimuth 120 k -+ this [deg]")
+    new.add_argument("--tilt", type=float, default=d["rail_tilt_deg"],
+                     help="rail tilt lambda from the vertical, toward the axis [deg]")
+    new.add_argument("--platform-radius", type=float, default=d["platform_radius"],
+                     help="radius of the platform's cardan centres [m]")
+    new.add_argument("--platform-pair-angle", type=float, default=d["platform_pair_angle_deg"],
+                     help="legs 2k+1, 2k+2 of the platform at azimuth 120 k -+ this [deg]")
+    new.add_argument("--rod", type=float, default=d["rod_length"], help="rod length [m]")
+    new.add_argument("--platform-mass", type=float, default=d["platform_mass"], help="m0 [kg]")
+    new.add_argument("--payload-mass", type=float, default=d["payload_mass"], help="mp [kg]")
+    new.add_argument("--slider-mass", type=float, default=d["slider_mass"], help="mass of each slider [kg]")
+    new.add_argument("--stroke", type=float, nargs=2, default=list(d["stroke"]), metavar=("QMIN", "QMAX"),
+                     help="slider stroke [m]")
+    new.add_argument("--home-z", type=float, default=None,
+                     help="home height Z [m] (default: where every slider is at mid-stroke)")
+    new.add_argument("--max-condition", type=float, default=d["max_condition"], help="bound on cond(J)")
+    new.add_argument("--out", type=Path, default=None, help="write to this file instead of printing (default: print)")
+    new.set_defaults(func=_new)
+
+    info = sub.add_parser("info", formatter_class=HelpFormatter,
+                          help="print every parameter of a robot (given, default or derived) and its home-pose figures")
+    info.add_argument("--robot", type=Path, default=None, help="robot TOML (default: the shipped PGK-A)")
     info.add_argument("--json", action="store_true", help="machine-readable output")
     info.set_defaults(func=_info)
 
     traj = sub.add_parser(
-        "trajectories",
+        "trajectories", formatter_class=HelpFormatter,
         help="write the paper's six trajectories and their motor forces (CSV, NPZ, PNG)",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    traj.add_argument("--robot", type=Path, default=None, help="robot TOML (default: shipped PGK-A)")
+    traj.add_argument("--robot", type=Path, default=None, help="robot TOML (default: the shipped PGK-A)")
     traj.add_argument("--out", type=Path, default=Path("out") / "trajectories", help="output folder")
     traj.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     traj.set_defaults(func=_trajectories)
@@ -33,6 +64,26 @@ def _robot(path):
     from symbolic.pgk6 import Robot
 
     return Robot.default() if path is None else Robot.from_toml(path)
+
+
+def _new(args) -> int:
+    from cosim.experiments.pgk6.model_info import new_robot_toml
+    from cosim.io import atomic_write_bytes
+
+    if args.out is not None and args.out.exists():
+        raise FileExistsError(f"--out {str(args.out)!r} exists; choose a new file name (it is never overwritten)")
+    text = new_robot_toml(
+        name=args.name, base_radius=args.base_radius, base_pair_angle_deg=args.base_pair_angle,
+        rail_tilt_deg=args.tilt, platform_radius=args.platform_radius,
+        platform_pair_angle_deg=args.platform_pair_angle, rod_length=args.rod, platform_mass=args.platform_mass,
+        payload_mass=args.payload_mass, slider_mass=args.slider_mass, stroke=tuple(args.stroke),
+        home_z=args.home_z, max_condition=args.max_condition)
+    if args.out is None:
+        print(text, end="")
+    else:
+        atomic_write_bytes(args.out, text.encode())
+        print(f"wrote {args.out}; check it with: cosim model info --robot {args.out}")
+    return 0
 
 
 def _info(args) -> int:
@@ -48,11 +99,14 @@ def _trajectories(args) -> int:
     from cosim.io.trajectories import export_trajectories
     from symbolic.pgk6.trajectories import TRAINING_INDEX, paper_trajectories
 
+    output_folder(args.out)
     robot = _robot(args.robot)
     trajs = paper_trajectories(robot)
-    files = export_trajectories(trajs, args.out, plots=not args.no_plots, highlight=TRAINING_INDEX)
-    print(f"robot {robot.params.name!r}: {len(trajs)} trajectories x {trajs[0].t.size} samples "
-          f"(T = {trajs[0].sampling_time * 1e3:g} ms), training trajectory: {trajs[TRAINING_INDEX].name}")
+    files = export_trajectories(trajs, args.out, plots=not args.no_plots, highlight=TRAINING_INDEX,
+                                robot=robot.params)
+    print(f"robot {robot.params.name!r} (fingerprint {robot.params.digest()}): {len(trajs)} trajectories x "
+          f"{trajs[0].t.size} samples (T = {trajs[0].sampling_time * 1e3:g} ms), training trajectory: "
+          f"{trajs[TRAINING_INDEX].name}")
     for tr in trajs:
         print(f"  {tr.name}: Z = {tr.elevation:.3f} m, Qm in [{tr.Qm.min():.2f}, {tr.Qm.max():.2f}] N")
     for f in files:

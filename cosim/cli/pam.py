@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+
+from cosim.cli._common import HelpFormatter, output_folder
 
 __all__ = ["add_parser"]
 
@@ -13,18 +14,18 @@ _DEFAULT_OUT = Path("out") / "pam"
 def add_parser(subparsers) -> None:
     pam = subparsers.add_parser("pam", help="the 2-axis PAM arm of seed 001: experiment, identify, report, fmu")
     sub = pam.add_subparsers(dest="pam_command", metavar="SUBCOMMAND", required=True)
-    fmt = argparse.ArgumentDefaultsHelpFormatter
+    fmt = HelpFormatter
 
     exp = sub.add_parser("experiment", formatter_class=fmt,
                          help="simulate the PRBS experiment and write DIR/pam_experiment.{csv,npz}")
     exp.add_argument("--out", type=Path, default=_DEFAULT_OUT, help="output folder DIR")
-    exp.add_argument("--params", type=Path, default=None, help="arm parameter TOML (default: shipped PAM2-A)")
+    exp.add_argument("--params", type=Path, default=None, help="arm parameter TOML (default: the shipped PAM2-A)")
     exp.add_argument("--seed", type=int, default=0, help="PRBS seed")
     exp.add_argument("--signal", choices=("prbs", "aprbs"), default="prbs",
                      help="two-level PRBS (the paper) or amplitude-modulated APRBS")
     exp.add_argument("--duration", type=float, default=80.0, help="record length [s]")
     exp.add_argument("--dt", type=float, default=None,
-                     help="sampling period [s] (default 0.1, see cosim/experiments/pam/experiment.py)")
+                     help="sampling period [s] (default: 0.1, see cosim/experiments/pam/experiment.py)")
     exp.add_argument("--no-noise", action="store_true", help="record noise-free sensors")
     exp.add_argument("--noise-seed", type=int, default=1, help="seed of the sensor noise")
     exp.add_argument("--no-plots", action="store_true", help="skip DIR/pam_experiment.png")
@@ -48,7 +49,7 @@ def add_parser(subparsers) -> None:
 
     fmu = sub.add_parser("fmu", formatter_class=fmt, help="build the PAM2_Plant FMUs (FMI 2.0 and/or 3.0)")
     fmu.add_argument("--out", type=Path, default=Path("dist"), help="output folder")
-    fmu.add_argument("--params", type=Path, default=None, help="arm parameter TOML (default: shipped PAM2-A)")
+    fmu.add_argument("--params", type=Path, default=None, help="arm parameter TOML (default: the shipped PAM2-A)")
     fmu.add_argument("--fmi", type=int, nargs="+", choices=(2, 3), default=[2, 3], help="FMI versions")
     fmu.set_defaults(func=_fmu)
 
@@ -62,6 +63,11 @@ def _arm(path):
 def _experiment(args) -> int:
     from cosim.experiments import pam
 
+    output_folder(args.out)
+    if not args.duration > 0:
+        raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
+    if args.dt is not None and not args.dt > 0:
+        raise ValueError(f"--dt must be a positive number of seconds, got {args.dt}")
     noise = None if args.no_noise else pam.SensorNoise(seed=args.noise_seed)
     dt = pam.SAMPLING_PERIOD if args.dt is None else args.dt
     exp = pam.run_experiment(_arm(args.params), duration=args.duration, dt=dt, seed=args.seed, noise=noise,
@@ -82,6 +88,7 @@ def _identify(args) -> int:
 
     if args.iterations < 1 or args.restarts < 1:
         raise ValueError(f"--iterations and --restarts must be >= 1, got {args.iterations} and {args.restarts}")
+    output_folder(args.out)
     exp = pam.load_experiment(args.out)
     result = pam.identify(exp, method=args.method, restarts=args.restarts, seed=args.seed,
                           max_iter=args.iterations, compare=not args.no_compare)
@@ -105,6 +112,7 @@ def _fmu(args) -> int:
     from cosim.io import atomic_output_dir, relocate
     from fmus.models.pam2 import build_pam2_fmus
 
+    output_folder(args.out)
     arm = _arm(args.params)
     with atomic_output_dir(args.out, merge=True) as tmp:
         paths = relocate(build_pam2_fmus(arm, fmi_versions=tuple(args.fmi), out_dir=tmp).values(), tmp, args.out)

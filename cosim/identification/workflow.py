@@ -16,6 +16,7 @@ slice(0, 4, None)
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,7 +25,7 @@ import numpy as np
 from cosim.identification.metrics import side_by_side
 from cosim.identification.narx import NARX
 from cosim.identification.onnx import export_onnx, load_onnx
-from cosim.io import atomic_output_dir, read_table
+from cosim.io import atomic_output_dir, read_table, sample_period
 
 __all__ = ["identify", "IdentifyResult", "parse_range", "read_columns", "fmu_name"]
 
@@ -92,6 +93,7 @@ def parse_range(text, n: int, t: np.ndarray | None, name: str) -> slice:
             if len(idx) == 0:
                 raise ValueError(f"{name} {text!r} selects no samples (time spans {t[0]:g} .. {t[-1]:g} s)")
             start, stop = int(idx[0]), int(idx[-1]) + 1
+            _warn_clipped(name, text, lo, hi, t, start, stop)
         else:
             start = int(a) if a else 0
             stop = int(b) if b else n
@@ -102,6 +104,15 @@ def parse_range(text, n: int, t: np.ndarray | None, name: str) -> slice:
     if not 0 <= start < stop <= n:
         raise ValueError(f"{name} {text!r} must satisfy 0 <= a < b <= {n} (the number of samples)")
     return slice(start, stop)
+
+
+def _warn_clipped(name: str, text: str, lo: float, hi: float, t: np.ndarray, start: int, stop: int) -> None:
+    """Log a warning when a range in seconds reaches beyond the time column (it is clipped to the data)."""
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    if (np.isfinite(lo) and lo < t[0] - step) or (np.isfinite(hi) and hi > t[-1] + step):
+        logging.getLogger(__name__).warning(
+            f"{name} {text!r} reaches beyond the data ({t[0]:g} .. {t[-1]:g} s): clipped to samples {start}:{stop} "
+            f"({t[start]:g} .. {t[stop - 1]:g} s)")
 
 
 def _stack(cols: dict, names: list[str], what: str) -> np.ndarray:
@@ -168,12 +179,10 @@ def _sample_period(sample_period, t, time_column: str) -> float:
         return float(sample_period)
     if t is None or len(t) < 2:
         raise ValueError(f"the FMU needs a sample_period, or a time column {time_column!r} in the data")
-    steps = np.diff(t)
-    h = float(np.median(steps))
-    if not h > 0 or np.max(np.abs(steps - h)) > 1e-6 * h:
-        raise ValueError(f"time column {time_column!r} is not uniformly sampled (steps {steps.min():g} .. "
-                         f"{steps.max():g} s); give a sample_period")
-    return h
+    try:
+        return sample_period(t, name=time_column)
+    except ValueError as exc:
+        raise ValueError(f"{exc}; give a sample_period") from None
 
 
 def fmu_name(stem: str) -> str:
