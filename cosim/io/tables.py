@@ -29,7 +29,8 @@ from cosim.io.outputs import atomic_write_bytes
 
 __all__ = ["write_csv", "read_table", "write_npz", "read_npz_meta"]
 
-_HEADER = re.compile(r"^\s*(?P<name>[^\[\]]+?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
+# a name may end in an index written without a space (``ref.pose[0] [m]``, as System results write it)
+_HEADER = re.compile(r"^\s*(?P<name>[^\[\]]*?[^\[\]\s](?:\[\d+\])?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
 
 
 def write_csv(path: str | Path, columns: dict[str, np.ndarray], units: dict[str, str] | None = None) -> Path:

@@ -16,7 +16,8 @@ from cosim.control.pid import PIDGains, pid_block
 from cosim.experiments.pam.experiment import SAMPLING_PERIOD, run_experiment
 from cosim.experiments.pam.identification import identify
 from cosim.identification.narx import NARX
-from cosim.io import atomic_output_dir, output_path, write_json, write_markdown
+from cosim.io import atomic_output_dir, new_figure, output_path, save_figure, write_json, write_markdown
+from cosim.io.plots import PALETTE
 from cosim.runtime.blocks import FMUBlock, TableSource
 from cosim.runtime.results import tracking_rms
 from cosim.runtime.system import System
@@ -163,21 +164,48 @@ def pam_feedforward(out=None, *, progress: bool = True, duration: float = 40.0) 
             res.to_csv(tmp / f"pam_{label.replace('+', '_')}.csv")
             rms[label] = tracking_rms(res["ff.y_ref"][:, :2], res["arm.y"][:, :2])
             runs[label] = res
-        summary = {"scenario": "pam-feedforward", "tracking_rms_rad": {k: v.tolist() for k, v in rms.items()},
+        summary = {"scenario": "pam-feedforward", "arm": sc.arm.params.name, "tracking_rms_rad": {k: v.tolist() for k, v in rms.items()},
                    "reference_span_rad": np.ptp(ref.y_ref[:, :2], axis=0).tolist(),
                    "run": runs["feedforward+pid"].summary()}
-        runs["feedforward+pid"].plot(tmp / "pam_feedforward.png", ["arm.y", "arm.u"], reference=["ff.y_ref", None],
-                                     title="PAM arm: inverse NARX11 feedforward + PID (dashed: reference)")
+        _plot(runs, tmp / "pam_feedforward.png", sc.arm.params.name)
         write_json(tmp / "summary.json", summary)
         write_markdown(tmp / "summary.md", "Scenario d: PAM arm with inverse NARX11 feedforward",
                        _summary_lines(summary))
     return summary
 
 
+def _plot(runs: dict, path: Path, arm_name: str) -> Path:
+    """``pam_feedforward.png``: per joint, the reference and the reached angle [rad] under each controller, and
+    the valve voltage [V] each applied; one quantity per axis."""
+    colors = dict(zip(CONTROLLERS, (PALETTE[2], PALETTE[3], PALETTE[6])))
+    fig, axes = new_figure(2, 2, figsize=(11, 7), sharex=True)
+    first = runs[CONTROLLERS[0]]
+    t = first["time"]
+    for j in range(2):
+        ax_y, ax_u = axes[0, j], axes[1, j]
+        ax_y.plot(t, first["ff.y_ref"][:, j], color=PALETTE[0], lw=2.0, label="reference")
+        for label in CONTROLLERS:
+            ax_y.plot(t, runs[label]["arm.y"][:, j], color=colors[label], lw=1.0, ls="--" if label == "pid" else "-",
+                      label=label)
+            ax_u.plot(t, runs[label]["arm.u"][:, j], color=colors[label], lw=1.0, ls="--" if label == "pid" else "-",
+                      label=label)
+        ax_y.set_ylabel(f"joint angle {OUTPUT_NAMES[j]} [{_SENSOR_UNITS[j]}]")
+        ax_u.set_ylabel(f"valve voltage {INPUT_NAMES[j]} [{INPUT_UNITS[j]}]")
+        ax_y.set_title(f"joint {j + 1}")
+        ax_u.set_xlabel("t [s]")
+        for ax in (ax_y, ax_u):
+            ax.grid(alpha=0.3)
+    handles, names = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=4, fontsize=9, frameon=False)
+    fig.suptitle(f"PAM arm {arm_name}: inverse NARX11 feedforward, PID alone, and both")
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return save_figure(fig, path, dpi=110)
+
+
 def _summary_lines(summary: dict) -> list[str]:
     rms = summary["tracking_rms_rad"]
     best = [min(rms, key=lambda c: rms[c][j]) for j in range(2)]
-    return ["RMS tracking error of joints 1, 2 [rad] (reference span "
+    return [f"PAM arm parameter set {summary['arm']!r}.", "", "RMS tracking error of joints 1, 2 [rad] (reference span "
             f"{', '.join(f'{v:.3f}' for v in summary['reference_span_rad'])} rad):", "",
             "| controller | joint 1 | joint 2 |", "|---|---|---|",
             *[f"| {k} | {v[0]:.4f} | {v[1]:.4f} |" for k, v in rms.items()], "",

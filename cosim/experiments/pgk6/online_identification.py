@@ -16,7 +16,7 @@ from cosim.control.pd import design_pd
 from cosim.experiments.pgk6.wiring import (closed_loop, default_robot, noise_block, pgk6_fmus, pick_trajectory,
                                            plant_block, reference_source)
 from cosim.io import atomic_output_dir, new_figure, output_path, save_figure, write_json, write_markdown
-from cosim.io.plots import PALETTE
+from cosim.io.plots import PALETTE, series_colors
 from symbolic.conventions import POSE_UNITS
 
 __all__ = ["IdentificationOptions", "signal_ranges", "identifier_block", "identify_in_loop", "identification_summary",
@@ -158,7 +158,7 @@ def online_identification(out=None, *, robot=None, t_end=None, trajectory: int |
         export_onnx(model, tmp / "model.onnx", training_snr_db=summary["snr_last_pass_db"])
         res.to_csv(tmp / "closed_loop_last_pass.csv", every=10)  # written at 100 Hz
         _plot(ident, tmp, opts, h)
-        summary.update(scenario=NAME, trajectory=traj.name, model_json="narx.json", model_onnx="model.onnx",
+        summary.update(scenario=NAME, robot=robot.params.label, trajectory=traj.name, model_json="narx.json", model_onnx="model.onnx",
                        run=res.summary(), tracking_rms_position_m=float(np.sqrt(np.mean(np.sum(
                            (res["ref.pose"][:, :3] - res["plant.pose"][:, :3]) ** 2, axis=1)))))
         write_json(tmp / "summary.json", summary)
@@ -168,7 +168,8 @@ def online_identification(out=None, *, robot=None, t_end=None, trajectory: int |
 
 
 def _summary_lines(summary: dict, opts: IdentificationOptions, h: float) -> list[str]:
-    return [f"trajectory {summary['trajectory']}, {opts.passes} passes, identifier at {opts.rate * h * 1e3:.0f} ms, "
+    return [f"Robot {summary['robot']}.", "",
+            f"trajectory {summary['trajectory']}, {opts.passes} passes, identifier at {opts.rate * h * 1e3:.0f} ms, "
             f"n_h = {opts.hidden}, gamma = {opts.learning_rate}, n_qp = {opts.input_lags}, n_Q = {opts.output_lags}",
             "", "| channel | SNR last pass [dB] |", "|---|---|",
             *[f"| Qm_{i + 1} | {v:.2f} |" for i, v in enumerate(summary["snr_last_pass_db"])],
@@ -176,27 +177,45 @@ def _summary_lines(summary: dict, opts: IdentificationOptions, h: float) -> list
 
 
 def _plot(ident, out, opts: IdentificationOptions, h: float) -> None:
+    """``snr_over_time.png`` (SNR per motor channel and SNR_med per window, one panel per pass boundary marked)
+    and ``estimates_last_pass.png`` (measured and estimated motor forces over the last pass)."""
     est, tgt = ident.estimates_, ident.targets_
     window = _window(opts, h)
     s = _windowed_snr(tgt, est, window)
-    fig, ax = new_figure(figsize=(8, 3))
-    tw = (np.arange(len(s)) + 1) * window * opts.rate * h
+    window_s = window * opts.rate * h
+    tw = (np.arange(len(s)) + 0.5) * window_s
+    colors = series_colors(s.shape[1])
+    fig, (ax_ch, ax_med) = new_figure(2, 1, figsize=(10, 6.5), sharex=True)
     for j in range(s.shape[1]):
-        ax.plot(tw, s[:, j], color=PALETTE[1 + j % (len(PALETTE) - 1)], lw=0.8, label=f"Qm_{j + 1}")
-    ax.plot(tw, s.mean(axis=1), color=PALETTE[0], lw=2, label="SNR_med")
-    ax.set_xlabel("identification time [s] (passes concatenated)")
-    ax.set_ylabel("SNR per 1 s window [dB]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=4)
+        ax_ch.plot(tw, s[:, j], color=colors[j], lw=1.1, marker=".", ms=3, label=f"Qm_{j + 1}")
+    ax_med.plot(tw, s.mean(axis=1), color=PALETTE[6], lw=2, marker=".", label="SNR_med (mean of the six)")
+    per_pass = len(tgt) * opts.rate * h / max(opts.passes, 1)
+    for ax in (ax_ch, ax_med):
+        for p in range(1, opts.passes):
+            ax.axvline(p * per_pass, color="0.5", lw=0.8, ls=":")
+        ax.grid(alpha=0.3)
+    ax_ch.set_ylabel(f"SNR per {window_s:g} s window [dB]")
+    ax_ch.set_title(f"On-line identification: SNR (eq. 6) per motor channel ({opts.passes} passes, dotted: a new "
+                    "pass starts)")
+    ax_ch.legend(fontsize=8, ncol=6, loc="lower right")
+    ax_med.set_ylabel(f"SNR_med per {window_s:g} s window [dB]")
+    ax_med.set_xlabel("identification time [s] (passes concatenated)")
+    ax_med.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     save_figure(fig, out / "snr_over_time.png", dpi=110)
+
     n = min(len(tgt), int(round(20.0 / (opts.rate * h))))
-    fig, axes = new_figure(6, 1, figsize=(8, 10), sharex=True)
-    for i, ax in enumerate(axes):
-        ax.plot(tgt[-n:, i], "k", lw=1, label="measured")
-        ax.plot(est[-n:, i], "r--", lw=0.8, label="on-line estimate")
-        ax.set_ylabel(f"Qm_{i + 1} [N]", fontsize=8)
-    axes[0].legend(fontsize=7)
-    axes[-1].set_xlabel(f"sample of the last pass ({opts.rate * h * 1e3:.0f} ms)")
-    fig.tight_layout()
+    t_last = np.arange(n) * opts.rate * h
+    fig, axes = new_figure(3, 2, figsize=(11, 8.5), sharex=True)
+    for i, ax in enumerate(axes.T.ravel()):
+        ax.plot(t_last, tgt[-n:, i], color=PALETTE[0], lw=1.2, label="measured (applied) force")
+        ax.plot(t_last, est[-n:, i], color=PALETTE[6], lw=1.0, ls="--", label="on-line estimate, before its update")
+        ax.set_ylabel(f"Qm_{i + 1} [N]")
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel(f"t in the last pass [s] (identifier samples every {opts.rate * h * 1e3:.0f} ms)")
+    handles, names = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=2, fontsize=9, frameon=False)
+    fig.suptitle("Motor forces and their on-line NARX estimates, last pass")
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     save_figure(fig, out / "estimates_last_pass.png", dpi=110)

@@ -50,6 +50,7 @@ from cosim.identification.arx import ARX
 from cosim.identification.metrics import snr as _snr
 from cosim.identification.narx import NARX, _fit_scaling
 from cosim.identification.study.runner import Runner, TaskStore
+from cosim.io.tables import read_npz_meta
 from symbolic.conventions import N_LEGS, POSE_NAMES, POSE_UNITS
 from symbolic.narx.regressors import RegressorSpec
 from symbolic.narx.schema import MODEL_FORMAT, MODEL_VERSION, validate
@@ -159,6 +160,7 @@ class StudyData:
     training_index: int
     input_names: tuple = POSE_NAMES
     output_names: tuple = tuple(f"Qm_{i + 1}" for i in range(N_LEGS))
+    robot: str = ""  # the robot the trajectories belong to, as reports name it (not part of the fingerprint)
 
     def __post_init__(self):
         P, Q = np.asarray(self.poses), np.asarray(self.forces)
@@ -202,15 +204,18 @@ def load_paper_data(path=None) -> StudyData:
                 raise ValueError(f"{path} lacks the stacked arrays {missing}")
             P, Q = z["pose"], z["Qm"]
         names = tuple(f"trajectory_{k + 1}" for k in range(P.shape[0]))
+        robot = read_npz_meta(path).get("robot", f"not recorded in {path.name}")
     else:
         from symbolic.pgk6 import Robot
         from symbolic.pgk6.trajectories import paper_trajectories
 
-        trajs = paper_trajectories(Robot.default())
+        default = Robot.default()
+        trajs = paper_trajectories(default)
         P = np.stack([t.pose for t in trajs])
         Q = np.stack([t.Qm for t in trajs])
         names = tuple(t.name for t in trajs)
-    return StudyData(names, P, Q, min(TRAINING_INDEX, P.shape[0] - 1))
+        robot = default.params.label
+    return StudyData(names, P, Q, min(TRAINING_INDEX, P.shape[0] - 1), robot=robot)
 
 
 # ---------------------------------------------------------------------------------------- tasks
@@ -459,6 +464,7 @@ class StudyResult:
     def summary(self) -> dict:
         """JSON-ready summary (success rates, choices, Step 5 medians)."""
         out = {"config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self.config).items()},
+               "robot": self.data.robot if self.data is not None else "",
                "training_trajectory": self.training_name, "timings_s": self.timings,
                "tasks_computed": self.tasks_computed, "tasks_reused": self.tasks_reused, "activations": {}}
         for act, r in self.results.items():

@@ -190,6 +190,12 @@ def _config_text(cfg) -> str:
     return "the paper's sets" if not differ else f"sets other than the paper's ({', '.join(differ)})"
 
 
+def _robot_text(result: StudyResult) -> str:
+    """The robot whose trajectories the study ran on: its name and parameter fingerprint, as the data records it."""
+    robot = result.data.robot if result.data is not None else ""
+    return robot or "not recorded with the trajectories"
+
+
 def _report_md(result: StudyResult, figs: dict) -> str:
     cfg = result.config
     n_traj = len(result.data_names)
@@ -202,6 +208,8 @@ def _report_md(result: StudyResult, figs: dict) -> str:
         f"{cfg.n_weight_sets} initial weight sets (uniform in [-0.5, 0.5]), SNR_thold = {cfg.snr_threshold_db} dB, "
         f"gamma in {{{', '.join(f'{g:g}' for g in cfg.gammas)}}}, n_h in {{{', '.join(map(str, cfg.hidden_values))}}}"
         f" (from n_h,start = {cfg.start_hidden}), n_Q = 1..{cfg.max_lag}, n_qp = 1..n_Q.",
+        "",
+        f"Robot: {_robot_text(result)}.",
         "",
         f"Training trajectory: `{result.training_name}`; Step 5 tests: "
         + ", ".join(f"`{n}`" for n in result.data_names if n != result.training_name) + ".",
