@@ -10,6 +10,7 @@ may be left out (``:1500``, ``15s:``).
 
 from __future__ import annotations
 
+import logging
 import re
 import socket
 import sys
@@ -18,6 +19,8 @@ from pathlib import Path
 from cosim.cli._common import HelpFormatter, did_you_mean, output_folder, quiet
 
 __all__ = ["add_parser", "run_identify", "run_study_command", "check_scheduler"]
+
+_log = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> None:
@@ -169,7 +172,9 @@ def run_study_command(args) -> int:
     config = replace(config, activations=acts, scaling=args.scaling)
     if args.weight_sets is not None:
         config = replace(config, n_weight_sets=args.weight_sets)
+    _log.info("study: the trajectories " + (f"of {args.data}" if args.data else "of the shipped PGK-A"))
     data = load_paper_data(args.data)
+    _log.info(f"study: robot {data.robot}; {len(acts)} activation(s), scheduler {scheduler}")
     result = run_study(data, config, scheduler=scheduler, store=args.out,
                        progress=not (args.no_progress or quiet(args)))
     report = write_report(result, args.out)

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 from cosim.cli._common import HelpFormatter, output_folder
 
 __all__ = ["add_parser"]
+
+_log = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> None:
@@ -101,6 +104,7 @@ def _trajectories(args) -> int:
 
     output_folder(args.out)
     robot = _robot(args.robot)
+    _log.info(f"model trajectories: the paper's six trajectories of robot {robot.params.label}")
     trajs = paper_trajectories(robot)
     files = export_trajectories(trajs, args.out, plots=not args.no_plots, highlight=TRAINING_INDEX,
                                 robot=robot.params)

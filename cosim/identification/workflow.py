@@ -25,7 +25,8 @@ import numpy as np
 from cosim.identification.metrics import side_by_side
 from cosim.identification.narx import NARX
 from cosim.identification.onnx import export_onnx, load_onnx
-from cosim.io import atomic_output_dir, read_table, sample_period
+from cosim.io import atomic_output_dir, read_table
+from cosim.io import sample_period as _period_of
 
 __all__ = ["identify", "IdentifyResult", "parse_range", "read_columns", "fmu_name"]
 
@@ -180,7 +181,7 @@ def _sample_period(sample_period, t, time_column: str) -> float:
     if t is None or len(t) < 2:
         raise ValueError(f"the FMU needs a sample_period, or a time column {time_column!r} in the data")
     try:
-        return sample_period(t, name=time_column)
+        return _period_of(t, name=time_column)
     except ValueError as exc:
         raise ValueError(f"{exc}; give a sample_period") from None
 

@@ -28,6 +28,7 @@ sample at t_k the network could do no better than repeat u(k-1).
 
 from __future__ import annotations
 
+import logging
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +42,8 @@ from symbolic.pam2 import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, 
 
 __all__ = ["SAMPLING_PERIOD", "DATA_COLUMNS", "SensorNoise", "PAMExperiment", "run_experiment", "save_experiment",
            "load_experiment", "inverse_data", "plot_experiment"]
+
+_log = logging.getLogger(__name__)
 
 #: Sampling period of the experiment [s] (see the module docstring).
 SAMPLING_PERIOD = 0.1
@@ -141,6 +144,8 @@ def run_experiment(arm: PAMArm | None = None, *, duration: float = PAPER_DURATIO
     if noise is not None and not isinstance(noise, SensorNoise):
         raise ValueError(f"noise must be a SensorNoise or None, got {noise!r}")
     signal = prbs(duration, dt, levels=levels, band=band, seed=seed, amplitude=amplitude)
+    _log.info(f"PAM experiment: simulating {duration:g} s of the arm {arm.params.name!r} at {dt:g} s "
+              f"({substeps} sub-steps per sample)")
     sim = arm.simulate(signal.u, dt, substeps=substeps)
     y = sim.y + (noise.sample(sim.y.shape) if noise is not None else 0.0)
     meta = {

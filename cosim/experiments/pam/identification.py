@@ -25,6 +25,7 @@ for the report. The spread of both over PRBS seeds is in the README.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +36,8 @@ from cosim.identification.narx import NARX
 from symbolic.pam2 import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS
 
 __all__ = ["TRAIN_WINDOW", "VALIDATION_WINDOW", "HYPERPARAMETERS", "PAMIdentification", "identify", "evaluate"]
+
+_log = logging.getLogger(__name__)
 
 #: Training and validation windows of seed 001 [s], on the time of the voltage sample.
 TRAIN_WINDOW = (40.0, 80.0)
@@ -132,7 +135,9 @@ def identify(experiment: PAMExperiment, *, method: str = "bp", restarts: int = 5
     train = _window(t, train_window, "training")
     _window(t, validation_window, "validation")  # fail early, before training, if it is empty
     best, best_loss, best_seed = None, np.inf, seed
-    for s in range(seed, seed + int(restarts)):
+    for k, s in enumerate(range(seed, seed + int(restarts))):
+        _log.info(f"PAM identification ({method}): training weight set {k + 1}/{restarts} (seed {s}, "
+                  f"{max_iter} iterations, {int(np.sum(train))} samples)")
         model = _fit(method, s, Z[train], U[train], max_iter, hidden)
         if model.diverged_ or not model.loss_curve_:
             continue

@@ -7,6 +7,7 @@ under the three controllers and writes the results.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +26,8 @@ from symbolic.pam2 import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, 
 
 __all__ = ["PID_GAINS", "CONTROLLERS", "PAMReference", "pam_reference", "feedforward", "PAMScenario", "scenario_d",
            "pam_feedforward"]
+
+_log = logging.getLogger(__name__)
 
 #: The joint PID of scenario d (V/rad, V/(rad s), V s/rad), picked on PAM2-A at h = 0.1 s from the grid
 #: Kp in {2, 5, 10}, Ki in {0, 5, 20}, Kd in {0, 0.2} by the tracking error of the PID alone.
@@ -115,6 +118,7 @@ def scenario_d(model=None, arm: PAMArm | None = None, **reference_options) -> PA
     compares the two). Remaining keywords go to :func:`pam_reference`."""
     arm = PAMArm.default() if arm is None else arm
     if model is None:
+        _log.info("scenario d: identifying the inverse model on an APRBS experiment (no model given)")
         model = identify(run_experiment(arm, amplitude="uniform"), compare=False).model
     elif not isinstance(model, NARX):
         path = Path(model)
@@ -148,6 +152,7 @@ def pam_feedforward(out=None, *, progress: bool = True, duration: float = 40.0) 
     from fmus.models.pam2 import build_pam2_fmus
 
     sc = scenario_d(duration=duration)
+    _log.info("scenario d: the PAM2_Plant FMU (FMI 2.0)")
     path = build_pam2_fmus(fmi_versions=(2,))["PAM2_Plant_fmi2"]
     ref = sc.reference
     n = len(ref.t) - 1
@@ -156,7 +161,8 @@ def pam_feedforward(out=None, *, progress: bool = True, duration: float = 40.0) 
     out = output_path(out, "pam-feedforward")
     with atomic_output_dir(out) as tmp:
         rms, runs = {}, {}
-        for label in CONTROLLERS:
+        for k, label in enumerate(CONTROLLERS):
+            _log.info(f"scenario d: run {k + 1}/{len(CONTROLLERS)}, {label}")
             u_ff, gains = inputs[label]
             # Jacobi: the voltage of t_k is held over [t_k, t_k+1) (Gauss-Seidel would hand the arm u_ff[k+1])
             res = _system(path, ref, u_ff, gains, sc.arm.voltage_range).run(

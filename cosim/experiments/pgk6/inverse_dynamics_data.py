@@ -6,6 +6,7 @@ the FMU's motor forces are compared with ``robot.inverse_dynamics`` (the traject
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,8 @@ from cosim.runtime.blocks import FMUBlock
 from cosim.runtime.system import System
 
 __all__ = ["inverse_dynamics_data"]
+
+_log = logging.getLogger(__name__)
 
 NAME = "inverse-dynamics-data"
 
@@ -56,6 +59,7 @@ def inverse_dynamics_data(out=None, *, robot=None, trajectories=None, t_end=None
     for i in idx:
         if not (isinstance(i, (int, np.integer)) and 0 <= i < len(trajs)):
             raise ValueError(f"trajectories must be indices in 0..{len(trajs) - 1}, got {i!r}")
+    _log.info(f"scenario a: the PGK6 FMUs (FMI {fmi_version}) of robot {robot.params.label}")
     _, id_path = pgk6_fmus(robot, fmi_version)
     summary = {"scenario": NAME, "robot": robot.params.label, "fmi_version": fmi_version, "trajectories": {}}
     out = output_path(out, NAME)

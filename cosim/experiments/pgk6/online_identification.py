@@ -8,6 +8,7 @@ feedforward networks with the same loop (:func:`identify_in_loop`).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,8 @@ from symbolic.conventions import POSE_UNITS
 
 __all__ = ["IdentificationOptions", "signal_ranges", "identifier_block", "identify_in_loop", "identification_summary",
            "online_identification"]
+
+_log = logging.getLogger(__name__)
 
 NAME = "online-identification"
 
@@ -146,6 +149,7 @@ def online_identification(out=None, *, robot=None, t_end=None, trajectory: int |
     robot = default_robot(robot)
     index = TRAINING_INDEX if trajectory is None else trajectory
     traj = pick_trajectory(paper_trajectories(robot), index, "trajectory")
+    _log.info(f"scenario b: the PGK6 FMUs (FMI {fmi_version}) of robot {robot.params.label}")
     plant_path, _ = pgk6_fmus(robot, fmi_version)
     gains = design_pd(robot)
     out = output_path(out, NAME)
