@@ -22,7 +22,11 @@ def test_inverse_dynamics_scenario_reproduces_python_forces(tmp_path):
     s = run_scenario("inverse-dynamics-data", tmp_path, trajectories=[0], t_end=1.0, progress=False)
     tr = s["trajectories"]["trajectory_1"]
     assert tr["samples"] == 101 and tr["max_abs_error_vs_python_N"] < 1e-9 * tr["max_abs_Qm_N"] + 1e-9
-    assert (tmp_path / "trajectory_1.csv").is_file() and (tmp_path / "trajectory_1_Qm.png").is_file()
+    assert (tmp_path / "trajectory_1.csv").is_file() and (tmp_path / "motor_forces.png").is_file()
+    assert (tmp_path / "motor_force_error.png").is_file()
+    from symbolic.pgk6 import Robot
+
+    assert s["robot"] == Robot.default().params.label and s["robot"] in (tmp_path / "summary.md").read_text()
     assert json.loads((tmp_path / "summary.json").read_text())["trajectories"]["trajectory_1"]["samples"] == 101
 
 

@@ -279,3 +279,22 @@ def test_bad_configurations_and_data(data):
         StudyData(data.names, data.poses, bad, 2)
     with pytest.raises(ValueError, match="training_index"):
         StudyData(data.names, data.poses, data.forces, 6)
+
+
+def test_report_names_the_robot_of_the_trajectories(tiny_study, paper_trajs, tmp_path):
+    """A study on a user's trajectories names that robot and its parameter fingerprint, never PGK-A's."""
+    from dataclasses import replace
+
+    from cosim.identification.study.algorithm import load_paper_data
+    from cosim.identification.study.report import write_report
+    from cosim.io.trajectories import write_trajectories
+    from symbolic.pgk6.parameters import load_parameters
+
+    mine = load_parameters().with_changes(name="my-robot", payload_mass=2.5)  # (the data need not be its own here)
+    write_trajectories(paper_trajs[:3], tmp_path)
+    assert "not recorded" in load_paper_data(tmp_path / "trajectories.npz").robot
+    write_trajectories(paper_trajs[:3], tmp_path, robot=mine)
+    assert load_paper_data(tmp_path / "trajectories.npz").robot == mine.label
+    result, _ = tiny_study
+    text = write_report(replace(result, data=replace(result.data, robot=mine.label)), tmp_path / "r").read_text()
+    assert f"Robot: 'my-robot' (parameter fingerprint {mine.digest()})." in text and "PGK-A" not in text

@@ -203,7 +203,11 @@ def load_onnx(path, *, expect=None) -> OnnxNarx:
     except Exception as exc:
         raise ValueError(f"{path} fails onnx.checker: {exc}") from None
     props = {p.key: p.value for p in m.metadata_props}
-    if props.get("format") is None or json.loads(props["format"]) != ONNX_FORMAT:
+    try:  # a format that is no JSON is just not ours
+        fmt = json.loads(props["format"]) if "format" in props else None
+    except ValueError:
+        fmt = None
+    if fmt != ONNX_FORMAT:
         raise ValueError(f"{path} is not a NARX export: metadata 'format' is {props.get('format')!r}, "
                          f"expected {ONNX_FORMAT!r}")
     try:

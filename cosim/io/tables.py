@@ -127,18 +127,26 @@ def read_npz_meta(path: str | Path) -> dict[str, str]:
         Not an NPZ file, or a ``__meta__`` array that is not ``key=value`` strings.
     """
     path = Path(path)
-    if not zipfile.is_zipfile(path):
-        raise ValueError(f"{path}: not a valid NPZ file (not a zip archive of .npy arrays)")
+    _check_zip(path)
     try:
         with np.load(path, allow_pickle=False) as z:
             entries = z["__meta__"] if "__meta__" in z.files else None
-    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile, RuntimeError, NotImplementedError,
+            UnicodeError) as exc:
         raise ValueError(f"{path}: not a valid NPZ file: {exc}") from None
     if entries is None:
         return {}
     if entries.dtype.kind != "U" or entries.ndim != 1 or not all("=" in e for e in entries.tolist()):
         raise ValueError(f"{path}: __meta__ must be a 1-D array of 'key=value' strings")
     return dict(e.split("=", 1) for e in entries.tolist())
+
+
+def _check_zip(path: Path) -> None:
+    """Refuse a file that is not a zip archive before numpy looks at it (numpy would try it as a pickle)."""
+    with path.open("rb") as fh:
+        magic = fh.read(4)
+    if magic not in (b"PK\x03\x04", b"PK\x05\x06") or not zipfile.is_zipfile(path):
+        raise ValueError(f"{path}: not a valid NPZ file (not a zip archive of .npy arrays)")
 
 
 def _raise_row_error(path: Path, rows: list[str], names: list[str]) -> None:
@@ -157,23 +165,26 @@ def _raise_row_error(path: Path, rows: list[str], names: list[str]) -> None:
 
 def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """The arrays of an NPZ file and the units of its ``__units__`` array, every entry checked."""
-    if not zipfile.is_zipfile(path):
-        raise ValueError(f"{path}: not a valid NPZ file (not a zip archive of .npy arrays)")
+    _check_zip(path)
+    arrays = {}
     try:
         with np.load(path, allow_pickle=False) as z:
-            arrays = {}
             for k in z.files:
                 try:
                     arrays[k] = z[k]
                 except ValueError as exc:  # an object array: numpy would need pickle to read it
-                    raise ValueError(f"{path}: array {k!r} is not a plain numeric array ({exc})") from None
-    except ValueError:
-        raise
-    except (OSError, EOFError, KeyError, zipfile.BadZipFile, RuntimeError, NotImplementedError) as exc:
+                    arrays[k] = exc
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile, RuntimeError, NotImplementedError,
+            UnicodeError) as exc:
         raise ValueError(f"{path}: not a valid NPZ file: {type(exc).__name__}: {exc}") from None
+    for k, a in arrays.items():
+        if isinstance(a, Exception):
+            raise ValueError(f"{path}: array {k!r} is not a plain numeric array ({a})")
+        if not isinstance(a, np.ndarray):  # numpy hands out a member that is no .npy file as bytes
+            raise ValueError(f"{path}: member {k!r} is not a .npy array")
     units_entries = arrays.pop("__units__", None)
     for k in [k for k in arrays if k.startswith("__") and k.endswith("__")]:
-        del arrays[k]  # other metadata (e.g. the __robot__ of trajectories.npz) is not a signal
+        del arrays[k]  # other metadata (the __meta__ of write_npz) is not a signal
     units = {}
     if units_entries is not None:
         if units_entries.dtype.kind != "U" or units_entries.ndim != 1:
