@@ -102,6 +102,11 @@ def main(argv: list[str] | None = None) -> int:
     restore = _configure_logging(quiet, debug)
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # the reader of stdout (``| head``) has closed it: stop quietly
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print(f"{_command_name(args)}: interrupted", file=sys.stderr)
         return 130

@@ -28,8 +28,8 @@ sample at t_k the network could do no better than repeat u(k-1).
 
 from __future__ import annotations
 
-import logging
 import json
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 

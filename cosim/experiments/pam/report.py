@@ -8,6 +8,7 @@ paper's own figures are the constants :data:`PAPER_MSSE`, :data:`PAPER_MAX_ERROR
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -16,12 +17,14 @@ from cosim.experiments.pam.experiment import SAMPLING_PERIOD, PAMExperiment, loa
 from cosim.experiments.pam.identification import HYPERPARAMETERS, PAMIdentification, evaluate
 from cosim.identification import metrics
 from cosim.identification.narx import NARX
-from cosim.io import atomic_output_dir, atomic_write_bytes, new_figure, relocate, save_figure
+from cosim.io import atomic_output_dir, atomic_write_bytes, new_figure, relocate, sample_period, save_figure
 from cosim.io.plots import PALETTE
 from symbolic.pam2 import INPUT_NAMES, INPUT_UNITS
 
 __all__ = ["PAPER_MSSE", "PAPER_MAX_ERROR", "PAPER_WEIGHTS", "weights_table", "write_report", "rescore",
            "summary_lines"]
+
+_log = logging.getLogger(__name__)
 
 #: MSSE after 100 back-propagation iterations, seed 001 section 3 ("Mean Sum of Scaled Error").
 PAPER_MSSE = 0.002659
@@ -69,12 +72,13 @@ def write_report(result: PAMIdentification, out_dir, experiment: PAMExperiment |
     from cosim.identification.onnx import export_onnx
     from fmus.models.narx import build_narx_fmus
 
-    period = float(experiment.t[1] - experiment.t[0]) if experiment is not None else SAMPLING_PERIOD
+    period = sample_period(experiment.t, name="t") if experiment is not None else SAMPLING_PERIOD
     summary = result.summary()
     if experiment is not None:
         summary["experiment"] = experiment.meta
     with atomic_output_dir(out_dir, merge=True) as tmp:
         paths = [result.model.save(tmp / "model.json"), export_onnx(result.model, tmp / "model.onnx")]
+        _log.info(f"PAM report: the NARX_pam2 FMUs (FMI 2.0, 3.0) at the sample period {period:g} s")
         paths += list(build_narx_fmus(result.model.to_dict(), "pam2", period, out_dir=tmp).values())
         paths.append(atomic_write_bytes(tmp / "report.json", json.dumps(summary, indent=1).encode()))
         paths.append(_plot(result, tmp / "pam_identification.png"))
