@@ -2,9 +2,10 @@
 dict/JSON and the metadata of a NARX ONNX file.
 
 The property: whatever the input, the parser returns a valid result or raises its documented error type with a
-message that names the file (or the field); never another exception. The suite runs ``PGK_COSIM_PROPERTY_EXAMPLES``
-examples per test (default 100, derandomized so that a run is repeatable); set it to e.g. 20000 for a long search
-(``PGK_COSIM_PROPERTY_EXAMPLES=20000 pytest tests/test_properties.py``), which then draws fresh random examples.
+message that names the file (or the field); never another exception. In the suite each test runs 100 derandomized
+examples (a repeatable run). A long search: ``PGK_COSIM_PROPERTY_SECONDS=75 pytest -s tests/test_properties.py``
+repeats rounds of fresh random examples for that many seconds per test (8 tests: 10 minutes) and prints how many
+examples each test ran; ``PGK_COSIM_PROPERTY_EXAMPLES`` sets the examples per round.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import json
 import math
 import os
 import tempfile
+import time
 import tomllib
 import zipfile
 from pathlib import Path
@@ -30,9 +32,23 @@ from symbolic.pgk6.parameters import (ParameterError, RobotParameters, default_p
                                       parameters_from_dict)
 
 _EXAMPLES = int(os.environ.get("PGK_COSIM_PROPERTY_EXAMPLES", "100"))
-_SETTINGS = settings(max_examples=_EXAMPLES, deadline=None, derandomize=_EXAMPLES <= 100, database=None,
+_SECONDS = float(os.environ.get("PGK_COSIM_PROPERTY_SECONDS", "0"))
+_SETTINGS = settings(max_examples=_EXAMPLES, deadline=None, derandomize=_SECONDS == 0, database=None,
                      suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                             HealthCheck.filter_too_much])
+
+
+def _search(prop, name: str) -> None:
+    """Run the property once (the suite) or, with ``PGK_COSIM_PROPERTY_SECONDS``, in rounds of fresh examples
+    until that time has passed; a long search prints its count."""
+    stop, rounds, start = time.monotonic() + _SECONDS, 0, time.monotonic()
+    while True:
+        prop()
+        rounds += 1
+        if time.monotonic() >= stop:
+            break
+    if _SECONDS:
+        print(f"\n{name}: {rounds * _EXAMPLES} examples in {time.monotonic() - start:.0f} s, no failure")
 
 
 def _scratch(name: str) -> Path:
@@ -75,27 +91,30 @@ def _check_robot(result_or_error, where: str):
         assert str(result_or_error).startswith(where), str(result_or_error)
 
 
-@_SETTINGS
-@given(edits=_EDITS)
-def test_robot_dicts_give_parameters_or_a_parameter_error(edits):
-    data = copy.deepcopy(_SHIPPED)
-    for op, (section, key), value, name in edits:
-        table = data.get(section)
-        if op == "section":
-            data[section] = value
-        elif not isinstance(table, dict):
-            continue
-        elif op == "set":
-            table[key] = value
-        elif op == "delete":
-            table.pop(key, None)
-        else:
-            table[name] = value
-    try:
-        result = parameters_from_dict(data, source="edited.toml")
-    except ParameterError as exc:
-        result = exc
-    _check_robot(result, "edited.toml: ")
+def test_robot_dicts_give_parameters_or_a_parameter_error():
+    @_SETTINGS
+    @given(edits=_EDITS)
+    def prop(edits):
+        data = copy.deepcopy(_SHIPPED)
+        for op, (section, key), value, name in edits:
+            table = data.get(section)
+            if op == "section":
+                data[section] = value
+            elif not isinstance(table, dict):
+                continue
+            elif op == "set":
+                table[key] = value
+            elif op == "delete":
+                table.pop(key, None)
+            else:
+                table[name] = value
+        try:
+            result = parameters_from_dict(data, source="edited.toml")
+        except ParameterError as exc:
+            result = exc
+        _check_robot(result, "edited.toml: ")
+
+    _search(prop, "test_robot_dicts_give_parameters_or_a_parameter_error")
 
 
 _TOML_LINES = st.lists(st.one_of(
@@ -106,18 +125,21 @@ _TOML_LINES = st.lists(st.one_of(
     st.text(max_size=20)), max_size=12)
 
 
-@_SETTINGS
-@given(lines=_TOML_LINES, prefix=st.sampled_from(["", "shipped"]), raw=st.binary(max_size=64))
-def test_robot_files_give_parameters_or_a_parameter_error(lines, prefix, raw):
-    path = _scratch("robot.toml")
-    text = (default_parameters_path().read_text() if prefix else "") + "\n" + "\n".join(lines)
-    for content in (text.encode("utf-8", "surrogatepass"), raw):
-        path.write_bytes(content)
-        try:
-            result = load_parameters(path)
-        except ParameterError as exc:
-            result = exc
-        _check_robot(result, f"{path}: ")
+def test_robot_files_give_parameters_or_a_parameter_error():
+    @_SETTINGS
+    @given(lines=_TOML_LINES, prefix=st.sampled_from(["", "shipped"]), raw=st.binary(max_size=64))
+    def prop(lines, prefix, raw):
+        path = _scratch("robot.toml")
+        text = (default_parameters_path().read_text() if prefix else "") + "\n" + "\n".join(lines)
+        for content in (text.encode("utf-8", "surrogatepass"), raw):
+            path.write_bytes(content)
+            try:
+                result = load_parameters(path)
+            except ParameterError as exc:
+                result = exc
+            _check_robot(result, f"{path}: ")
+
+    _search(prop, "test_robot_files_give_parameters_or_a_parameter_error")
 
 
 # ------------------------------------------------------------------------------------------ CSV and NPZ
@@ -128,23 +150,26 @@ _CSV_HEADER = st.one_of(st.sampled_from(["t [s]", "u [-]", "y", "ref.pose[0] [m]
                                          "x [[m]]", "a[b] [m]"]), st.text(max_size=8))
 
 
-@_SETTINGS
-@given(header=st.lists(_CSV_HEADER, min_size=1, max_size=4),
-       rows=st.lists(st.lists(_CSV_FIELD, min_size=0, max_size=5), max_size=6),
-       tail=st.sampled_from(["", "\n", "\r\n", "\n\n", "\ufeff"]), raw=st.binary(max_size=80))
-def test_csv_files_give_a_table_or_a_value_error(header, rows, tail, raw):
-    path = _scratch("data.csv")
-    text = ",".join(header) + "\n" + "\n".join(",".join(r) for r in rows) + tail
-    for content in (text.encode("utf-8", "surrogatepass"), raw):
-        path.write_bytes(content)
-        try:
-            columns, units = read_table(path)
-        except ValueError as exc:
-            assert str(path) in str(exc), str(exc)
-            continue
-        lengths = {len(c) for c in columns.values()}
-        assert len(lengths) == 1 and lengths.pop() >= 1 and set(columns) == set(units)
-        assert all(c.dtype == float and c.ndim == 1 for c in columns.values())
+def test_csv_files_give_a_table_or_a_value_error():
+    @_SETTINGS
+    @given(header=st.lists(_CSV_HEADER, min_size=1, max_size=4),
+           rows=st.lists(st.lists(_CSV_FIELD, min_size=0, max_size=5), max_size=6),
+           tail=st.sampled_from(["", "\n", "\r\n", "\n\n", "\ufeff"]), raw=st.binary(max_size=80))
+    def prop(header, rows, tail, raw):
+        path = _scratch("data.csv")
+        text = ",".join(header) + "\n" + "\n".join(",".join(r) for r in rows) + tail
+        for content in (text.encode("utf-8", "surrogatepass"), raw):
+            path.write_bytes(content)
+            try:
+                columns, units = read_table(path)
+            except ValueError as exc:
+                assert str(path) in str(exc), str(exc)
+                continue
+            lengths = {len(c) for c in columns.values()}
+            assert len(lengths) == 1 and lengths.pop() >= 1 and set(columns) == set(units)
+            assert all(c.dtype == float and c.ndim == 1 for c in columns.values())
+
+    _search(prop, "test_csv_files_give_a_table_or_a_value_error")
 
 
 _DTYPES = st.sampled_from(["f8", "f4", "i8", "u1", "?", "c16", "U3", "S2", "O", "M8[s]"])
@@ -161,29 +186,32 @@ def _arrays(draw):
     return np.asarray(base).astype("U3" if dtype == "U3" else "S2" if dtype == "S2" else dtype)
 
 
-@_SETTINGS
-@given(arrays=st.dictionaries(st.sampled_from(["t", "u", "y", "__units__", "__meta__", "x y", "k"]), _arrays(),
-                              max_size=4),
-       units=st.one_of(st.none(), st.lists(st.text(max_size=6), max_size=4), st.just([1, 2])),
-       cut=st.one_of(st.none(), st.integers(min_value=0, max_value=400)), flip=st.integers(min_value=0, max_value=2000))
-def test_npz_files_give_a_table_or_a_value_error(arrays, units, cut, flip):
-    path = _scratch("data.npz")
-    buf = io.BytesIO()
-    extra = {} if units is None else {"__units__": np.array(units)}
-    np.savez(buf, **{**arrays, **extra})
-    content = bytearray(buf.getvalue())
-    if cut is not None:
-        content = content[:cut]
-    elif flip < len(content):
-        content[flip] ^= 0xFF
-    path.write_bytes(bytes(content))
-    try:
-        columns, got_units = read_table(path)
-    except ValueError as exc:
-        assert str(path) in str(exc), str(exc)
-        return
-    assert all(c.dtype.kind in "biuf" for c in columns.values())
-    assert all(isinstance(k, str) and isinstance(v, str) for k, v in got_units.items())
+def test_npz_files_give_a_table_or_a_value_error():
+    @_SETTINGS
+    @given(arrays=st.dictionaries(st.sampled_from(["t", "u", "y", "__units__", "__meta__", "x y", "k"]), _arrays(),
+                                  max_size=4),
+           units=st.one_of(st.none(), st.lists(st.text(max_size=6), max_size=4), st.just([1, 2])),
+           cut=st.one_of(st.none(), st.integers(min_value=0, max_value=400)), flip=st.integers(min_value=0, max_value=2000))
+    def prop(arrays, units, cut, flip):
+        path = _scratch("data.npz")
+        buf = io.BytesIO()
+        extra = {} if units is None else {"__units__": np.array(units)}
+        np.savez(buf, **{**arrays, **extra})
+        content = bytearray(buf.getvalue())
+        if cut is not None:
+            content = content[:cut]
+        elif flip < len(content):
+            content[flip] ^= 0xFF
+        path.write_bytes(bytes(content))
+        try:
+            columns, got_units = read_table(path)
+        except ValueError as exc:
+            assert str(path) in str(exc), str(exc)
+            return
+        assert all(c.dtype.kind in "biuf" for c in columns.values())
+        assert all(isinstance(k, str) and isinstance(v, str) for k, v in got_units.items())
+
+    _search(prop, "test_npz_files_give_a_table_or_a_value_error")
 
 
 def test_written_tables_read_back(tmp_path):
@@ -212,40 +240,46 @@ _JSON = st.recursive(st.one_of(st.none(), st.booleans(), st.integers(min_value=-
 _MODEL_KEYS = sorted(_valid_model()) + ["training.diverged", "training.snr_med_db", "training.snr_db", "hyperparameters"]
 
 
-@_SETTINGS
-@given(edits=st.lists(st.tuples(st.sampled_from(_MODEL_KEYS), st.one_of(_JSON, st.lists(_NUMBERISH, max_size=5))),
-                      min_size=1, max_size=3),
-       drop=st.lists(st.sampled_from(_MODEL_KEYS), max_size=2))
-def test_model_dicts_validate_or_raise_a_schema_error(edits, drop):
-    model = _valid_model()
-    for key, value in edits:
-        if key.startswith("training."):
-            if isinstance(model.get("training"), dict):
-                model["training"][key.split(".", 1)[1]] = value
-        else:
-            model[key] = value
-    for key in drop:
-        model.pop(key, None)
-    try:
-        checked = validate(model, source="m.json")
-    except ModelSchemaError as exc:
-        assert "m.json" in str(exc), str(exc)
-        return
-    assert checked.n_hidden >= 1 and all(np.isfinite(a).all() for a in checked.arrays.values())
+def test_model_dicts_validate_or_raise_a_schema_error():
+    @_SETTINGS
+    @given(edits=st.lists(st.tuples(st.sampled_from(_MODEL_KEYS), st.one_of(_JSON, st.lists(_NUMBERISH, max_size=5))),
+                          min_size=1, max_size=3),
+           drop=st.lists(st.sampled_from(_MODEL_KEYS), max_size=2))
+    def prop(edits, drop):
+        model = _valid_model()
+        for key, value in edits:
+            if key.startswith("training."):
+                if isinstance(model.get("training"), dict):
+                    model["training"][key.split(".", 1)[1]] = value
+            else:
+                model[key] = value
+        for key in drop:
+            model.pop(key, None)
+        try:
+            checked = validate(model, source="m.json")
+        except ModelSchemaError as exc:
+            assert "m.json" in str(exc), str(exc)
+            return
+        assert checked.n_hidden >= 1 and all(np.isfinite(a).all() for a in checked.arrays.values())
+
+    _search(prop, "test_model_dicts_validate_or_raise_a_schema_error")
 
 
-@_SETTINGS
-@given(text=st.one_of(_JSON.map(json.dumps), st.text(max_size=40),
-                      st.builds(lambda k, v: json.dumps({**_valid_model(), k: v}), st.sampled_from(_MODEL_KEYS), _JSON)))
-def test_model_json_files_load_or_raise_a_value_error(text):
-    from cosim.identification.narx import NARX
+def test_model_json_files_load_or_raise_a_value_error():
+    @_SETTINGS
+    @given(text=st.one_of(_JSON.map(json.dumps), st.text(max_size=40),
+                          st.builds(lambda k, v: json.dumps({**_valid_model(), k: v}), st.sampled_from(_MODEL_KEYS), _JSON)))
+    def prop(text):
+        from cosim.identification.narx import NARX
 
-    path = _scratch("model.json")
-    path.write_text(text, encoding="utf-8", errors="surrogatepass")
-    try:
-        NARX.load(path)
-    except ValueError as exc:
-        assert "model.json" in str(exc), str(exc)
+        path = _scratch("model.json")
+        path.write_text(text, encoding="utf-8", errors="surrogatepass")
+        try:
+            NARX.load(path)
+        except ValueError as exc:
+            assert "model.json" in str(exc), str(exc)
+
+    _search(prop, "test_model_json_files_load_or_raise_a_value_error")
 
 
 # ------------------------------------------------------------------------------------------ ONNX metadata
@@ -260,29 +294,32 @@ def onnx_bytes():
     return path.read_bytes()
 
 
-@_SETTINGS
-@given(edits=st.lists(st.tuples(st.sampled_from(["format", "input_lags", "output_lags", "input_delay",
-                                                 "regressor_columns", "input_names", "output_scale", "extra"]),
-                                st.one_of(_JSON.map(json.dumps), st.text(max_size=12), st.none())),
-                      min_size=1, max_size=3))
-def test_onnx_metadata_loads_or_raises_a_value_error(onnx_bytes, edits):
-    import onnx
+def test_onnx_metadata_loads_or_raises_a_value_error(onnx_bytes):
+    @_SETTINGS
+    @given(edits=st.lists(st.tuples(st.sampled_from(["format", "input_lags", "output_lags", "input_delay",
+                                                     "regressor_columns", "input_names", "output_scale", "extra"]),
+                                    st.one_of(_JSON.map(json.dumps), st.text(max_size=12), st.none())),
+                          min_size=1, max_size=3))
+    def prop(edits):
+        import onnx
 
-    from cosim.identification.onnx import load_onnx
+        from cosim.identification.onnx import load_onnx
 
-    m = onnx.load_from_string(onnx_bytes)
-    props = {p.key: p.value for p in m.metadata_props}
-    for key, value in edits:
-        if value is None:
-            props.pop(key, None)
-        else:
-            props[key] = value
-    del m.metadata_props[:]
-    for key, value in props.items():
-        m.metadata_props.add(key=key, value=value)
-    path = _scratch("model.onnx")
-    path.write_bytes(m.SerializeToString())
-    try:
-        load_onnx(path)
-    except ValueError as exc:
-        assert str(path) in str(exc), str(exc)
+        m = onnx.load_from_string(onnx_bytes)
+        props = {p.key: p.value for p in m.metadata_props}
+        for key, value in edits:
+            if value is None:
+                props.pop(key, None)
+            else:
+                props[key] = value
+        del m.metadata_props[:]
+        for key, value in props.items():
+            m.metadata_props.add(key=key, value=value)
+        path = _scratch("model.onnx")
+        path.write_bytes(m.SerializeToString())
+        try:
+            load_onnx(path)
+        except ValueError as exc:
+            assert str(path) in str(exc), str(exc)
+
+    _search(prop, "test_onnx_metadata_loads_or_raises_a_value_error")
