@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
 import json
-import logging
-import sys
+import zipfile
 from pathlib import Path
+
+from cosim.cli._common import HelpFormatter
 
 __all__ = ["add_parser"]
 
@@ -18,10 +18,9 @@ def add_parser(subparsers) -> None:
     build = sub.add_parser(
         "build",
         help="build PGK6_Plant_<robot> and PGK6_InverseDynamics_<robot> FMUs, each with its golden reference CSV",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
-    build.add_argument("--robot", type=Path, default=argparse.SUPPRESS,
-                       help="robot TOML (default: the shipped PGK-A)")
+    build.add_argument("--robot", type=Path, default=None, help="robot TOML (default: the shipped PGK-A)")
     build.add_argument("--fmi", type=int, nargs="+", choices=(2, 3), default=[2, 3], help="FMI major versions")
     build.add_argument("--out", type=Path, default=Path("dist"), help="output folder")
     build.add_argument("--win64", choices=("auto", "yes", "no"), default="auto",
@@ -29,38 +28,17 @@ def add_parser(subparsers) -> None:
                             "auto = when that compiler is installed")
     build.add_argument("--no-validate", action="store_true", help="skip fmpy.validation.validate_fmu")
     build.add_argument("--json", action="store_true", help="print the built paths as JSON")
-    _add_quiet(build)
     build.set_defaults(func=_build)
 
     check = sub.add_parser("validate", help="validate FMU files with fmpy.validation.validate_fmu")
     check.add_argument("fmus", type=Path, nargs="+", help=".fmu files")
-    _add_quiet(check)
     check.set_defaults(func=_validate)
-
-
-def _add_quiet(parser) -> None:
-    parser.add_argument("-q", "--quiet", action="store_true",
-                        help="no progress lines (code generation, compilation, golden run, validation) on stderr")
-
-
-_HANDLER = logging.StreamHandler(sys.stderr)
-_HANDLER.setFormatter(logging.Formatter("%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S"))
-
-
-def _progress(quiet: bool) -> None:
-    """Show the build's progress lines (the ``fmus.*`` loggers at INFO) on stderr, or only warnings with -q."""
-    logger = logging.getLogger("fmus")
-    _HANDLER.stream = sys.stderr           # the current stderr (a test may have replaced it)
-    if _HANDLER not in logger.handlers:
-        logger.addHandler(_HANDLER)
-    logger.setLevel(logging.WARNING if quiet else logging.INFO)
 
 
 def _build(args) -> int:
     from fmus.build import output_folder
     from fmus.codegen import cross_compiler
 
-    _progress(args.quiet)
     robot_file = getattr(args, "robot", None)
     if robot_file is not None and not robot_file.is_file():
         raise FileNotFoundError(f"--robot: no such file {robot_file}")
@@ -106,10 +84,12 @@ def _problems(paths) -> dict:
 
 
 def _validate(args) -> int:
-    _progress(args.quiet)
     missing = [p for p in args.fmus if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"no such FMU file: {', '.join(map(str, missing))}")
+    not_zip = [p for p in args.fmus if not zipfile.is_zipfile(p)]
+    if not_zip:
+        raise ValueError(f"not an FMU (an FMU is a zip archive): {', '.join(map(str, not_zip))}")
     problems = _problems(args.fmus)
     for path, found in problems.items():
         print(f"{path}: {'valid' if not found else f'{len(found)} problems'}")
