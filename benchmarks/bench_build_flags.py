@@ -4,8 +4,9 @@
 
 The same generated C (the Functions of ``Robot.evaluators``) is compiled once per flag set: the flags
 used before the build targets existed (the baseline of the ratios), the portable FMU target, the
-native target of :mod:`fmus.codegen`, and the variants it was chosen from (no FMA contraction,
-the full ``-ffast-math``). Each round times one batch of inverse and forward dynamics per library,
+native target of :mod:`fmus.codegen`, and the variant without FMA contraction. No ``-ffast-math``
+family row: linking a library with one adds ``crtfastmath.o``, which switches this whole process to
+flush-to-zero on load (and would skew every later row). Each round times one batch of inverse and forward dynamics per library,
 so that a change in the machine's load hits every row alike; the table holds the medians, the
 ratio to the baseline, the largest deviation from CasADi's interpreter (relative to the largest
 value) and whether NaN and inf still come out of the C (an unreachable pose, a NaN pose, inf forces).
@@ -31,9 +32,7 @@ FLAG_SETS = {
     "before: -O2 -fno-math-errno (baseline)": ("-O2", "-fno-math-errno"),
     "portable target (FMU binaries)": target_flags("portable") + _HIDDEN,
     "native target (in-process, chosen)": target_flags("native") + ("-DCASADI_SYMBOL_EXPORT=",),
-    "native without fast-math flags": _NATIVE_CORE + ("-fno-math-errno",),
-    "native without fast-math, -ffp-contract=off": _NATIVE_CORE + ("-fno-math-errno", "-ffp-contract=off"),
-    "native with the full -ffast-math": _NATIVE_CORE + ("-ffast-math",),
+    "native, -ffp-contract=off": _NATIVE_CORE + ("-fno-math-errno", "-ffp-contract=off"),
 }
 
 

@@ -13,15 +13,16 @@ Build targets (:data:`TARGETS`), each with its own flags and its own cache key:
 
 ``"native"``
     The in-process library, used only on the machine that compiled it: ``-O3 -march=native
-    -fno-semantic-interposition -fvisibility=hidden -funsafe-math-optimizations``. The cache key
+    -fno-semantic-interposition -fvisibility=hidden``. The cache key
     holds the compiler's own expansion of ``-march=native`` (its predefined macros: ISA extensions
     and version), so a cache shared between machines (a network home, a copied folder) never
     loads a library built for another CPU. Only the batch drivers are exported; CasADi's helpers
     (``casadi_sq`` ...) are hidden and inlined instead of being called through the PLT. The
-    floating-point flags are ``-ffast-math`` without ``-ffinite-math-only``: reassociation,
-    reciprocals and FMA contraction change results in the last bits (the accuracy tests hold),
-    but the compiler never assumes that NaN and inf are absent, so an unreachable pose still comes
-    out as NaN and is reported (the full ``-ffast-math`` would allow it to fold them away).
+    floating-point semantics stay IEEE except for FMA contraction (GCC's default in GNU C), which
+    changes results in the last bits. No ``-ffast-math`` family flag: linking a shared library with
+    one pulls in ``crtfastmath.o``, which switches the whole process to flush-to-zero when the
+    library loads (found by the property tests: numpy then loses its subnormal numbers), and
+    ``-ffinite-math-only`` would let the compiler fold away the NaN of an unreachable pose.
 ``"portable"``
     The shipped FMU binaries: ``-O2`` and an explicit baseline ISA (:data:`BASELINE_ISA`,
     ``-march=x86-64 -mtune=generic`` on x86-64: SSE2, as every x86-64 CPU has it), never
@@ -79,14 +80,11 @@ __all__ = [
 log = logging.getLogger("fmus.codegen")
 
 TARGETS = ("native", "portable", "win64")
-_CACHE_FORMAT = "3"  # bump when the library cache layout changes, to invalidate old entries
+_CACHE_FORMAT = "4"  # bump when the library cache layout changes, to invalidate old entries
 _COMMON = ("-fno-math-errno",)  # sqrt/exp never set errno: no call into libm for the error path
-# The flags of the in-process library (the machine that compiled it runs it). -funsafe-math-optimizations
-# is -ffast-math without -ffinite-math-only (and its -fno-math-errno is in _COMMON): the compiler may
-# reassociate and contract, but never assume that a NaN or an inf cannot occur, so that they still
-# propagate to the outputs where the callers' checks see them.
-_NATIVE = ("-O3", "-march=native", "-fno-semantic-interposition", "-fvisibility=hidden", "-funsafe-math-optimizations",
-           "-fPIC", "-shared")
+# The flags of the in-process library (the machine that compiled it runs it). No -ffast-math family
+# flag: at link time it adds crtfastmath.o, which sets flush-to-zero for the whole process on load.
+_NATIVE = ("-O3", "-march=native", "-fno-semantic-interposition", "-fvisibility=hidden", "-fPIC", "-shared")
 _WIN64_CC = "x86_64-w64-mingw32-gcc"
 # Only what must be visible: the batch drivers of the in-process library (built with -fvisibility=hidden).
 _EXPORT = ('#if defined(_WIN32)\n#define PGK_EXPORT __declspec(dllexport)\n'
@@ -352,6 +350,8 @@ class CompiledFunction:
         for j in range(self.n_out):
             if not function.sparsity_out(j).is_dense():
                 raise ValueError(f"{self.name}: output {function.name_out(j)} must be dense")
+        #: the shared library file the evaluator runs (``ctypes.CDLL._name``)
+        self.library_path = getattr(library, "_name", None)
         self._batch = getattr(library, f"{self.name}_batch")
         self._batch.restype = ctypes.c_int
         self._batch.argtypes = [

@@ -164,9 +164,10 @@ def test_native_library_exports_the_batch_drivers_only_and_inlines_casadi_helper
 def test_target_flags_are_explicit(monkeypatch):
     native, portable = compiled.target_flags("native"), compiled.target_flags("portable")
     assert {"-O3", "-march=native", "-fno-semantic-interposition", "-fvisibility=hidden"} <= set(native)
-    # fast-math without -ffinite-math-only: the compiler may not assume that NaN and inf are absent
-    assert "-funsafe-math-optimizations" in native
-    assert not {"-ffast-math", "-ffinite-math-only"} & set(native) and "-ffinite-math-only" not in portable
+    # no -ffast-math family flag: it would let the compiler drop NaN/inf, and crtfastmath.o would set
+    # flush-to-zero for the whole process (test_loading_the_native_library_keeps_subnormal_numbers)
+    fast = {"-ffast-math", "-funsafe-math-optimizations", "-ffinite-math-only", "-Ofast"}
+    assert not fast & set(native) and not fast & set(portable)
     assert "-march=native" not in portable and set(compiled.BASELINE_ISA) <= set(portable)
     assert "-march=native" not in compiled.target_flags("win64")
     with pytest.raises(ValueError, match=r"build target must be one of \('native', 'portable', 'win64'\), got 'arm'"):
@@ -196,8 +197,20 @@ def test_native_cache_key_holds_the_host_cpu(tmp_path, monkeypatch):
     assert compiled.compiled_library("k", sources, target="portable") not in (here, there)
 
 
+def test_loading_the_native_library_keeps_subnormal_numbers(robot):
+    """A library linked with a -ffast-math family flag sets flush-to-zero for the whole process when it
+    loads (crtfastmath.o); the native target must leave the importer's floating-point environment alone."""
+    import subprocess
+    import sys
+
+    code = ("import numpy as np; from symbolic.pgk6 import Robot; r = Robot.default(); r.ik(r.params.home_pose); "
+            "x = np.float64(1e-308) * np.float64(1e-10); print(repr(float(x)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert float(out) > 0.0, f"subnormal result flushed to zero after loading the native library: {out!r}"
+
+
 def test_nan_and_inf_still_reach_the_callers_of_the_native_library(robot):
-    """-funsafe-math-optimizations must not fold away the NaN of an unreachable pose or an inf input."""
+    """The native flags must not fold away the NaN of an unreachable pose or an inf input."""
     from symbolic.errors import WorkspaceError
 
     z = np.zeros(6)

@@ -38,12 +38,14 @@ def test_build_from_a_user_robot_toml(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("PGK_COSIM_CACHE", str(tmp_path / "cache"))     # a cold cache: every stage runs
     toml = _user_robot(tmp_path)
     out = tmp_path / "dist"
-    assert _run(["fmu", "build", "--robot", str(toml), "--fmi", "2", "--out", str(out), "--win64", "no"]) == 0
+    from cosim.cli import main
+
+    assert main(["fmu", "build", "--robot", str(toml), "--fmi", "2", "--out", str(out), "--win64", "no"]) == 0
     captured = capsys.readouterr()
     assert "valid" in captured.out
-    # one progress line per long stage, on stderr through logging (the fmus.* loggers)
-    for stage in ("fmus.codegen: PGK6_Plant_My_Robot_v2: compiling", "fmus.build: PGK6_Plant_My_Robot_v2: golden run",
-                  "fmus.package: PGK6_Plant_My_Robot_v2_fmi2.fmu: validating"):
+    # one progress line per long stage, on stderr through logging (the fmus.* loggers, configured by the CLI)
+    for stage in ("PGK6_Plant_My_Robot_v2: compiling", "PGK6_Plant_My_Robot_v2: golden run",
+                  "PGK6_Plant_My_Robot_v2_fmi2.fmu: validating"):
         assert stage in captured.err, stage
     names = sorted(p.name for p in out.iterdir())
     assert names == ["PGK6_InverseDynamics_My_Robot_v2_fmi2.fmu", "PGK6_InverseDynamics_My_Robot_v2_fmi2_ref.csv",
@@ -106,7 +108,7 @@ def test_validate_of_a_file_that_is_no_fmu_is_a_one_line_error(tmp_path, capsys,
     fake.write_bytes(content)
     code, out, err = _main(["fmu", "validate", str(fake)], capsys)
     assert code == 2 and out == ""
-    assert err.strip().splitlines() == [f"cosim: error: {fake} is not an FMU: not a zip archive"]
+    assert err.strip().splitlines() == [f"cosim fmu validate: error: not an FMU (an FMU is a zip archive): {fake}"]
 
 
 def test_out_naming_an_existing_file_fails_before_any_work(tmp_path, capsys):
@@ -115,15 +117,17 @@ def test_out_naming_an_existing_file_fails_before_any_work(tmp_path, capsys):
     code, out, err = _main(["fmu", "build", "--out", str(taken)], capsys)
     assert code == 2 and out == ""
     # the one line, and no progress line: nothing was generated, compiled or run before the check
-    assert err.strip().splitlines() == [f"cosim: error: --out: output folder {taken} exists and is not a folder"]
+    assert err.strip().splitlines() == [f"cosim fmu build: error: --out: output folder {taken} exists and is not a "
+                                        "folder"]
     assert taken.read_text() == "a file, not a folder"
     code, _, err = _main(["fmu", "build", "--out", str(taken / "sub")], capsys)
-    assert code == 2 and "cosim: error: --out:" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and "cosim fmu build: error: --out:" in err and len(err.strip().splitlines()) == 1
 
 
 def test_help_states_each_default_once(capsys):
-    with pytest.raises(SystemExit):
-        _run(["fmu", "build", "--help"])
+    from cosim.cli import main
+
+    assert main(["fmu", "build", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     assert "(default: the shipped PGK-A)" in text and "(default: None)" not in text
     assert "-q, --quiet" in text and "--win64 {auto,yes,no}" in text

@@ -117,7 +117,8 @@ def test_fmu_binaries_use_the_baseline_isa_only(robot, tmp_path):
         from fmus.cache import cache_dir
 
         robot.ik(robot.params.home_pose)          # the native library is built and cached
-        native = next((cache_dir() / "lib").glob("pgk6_*/pgk6_*.so"))
+        native = Path(robot.evaluators["ik"].library_path)   # the library this robot loaded
+        assert native.is_relative_to(cache_dir())
         assert any(m.startswith("v") for m in _mnemonics(native))
     index = (Path(extract(str(path), unzipdir=str(tmp_path / "u"))) / "documentation" / "index.html").read_text()
     assert "-march=x86-64 -mtune=generic" in index and "SourceFiles" in index and "model_unit.c" in index

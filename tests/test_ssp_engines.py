@@ -38,8 +38,8 @@ def test_scenario_export_keeps_the_fmus_and_names_what_it_leaves_out(scenario_ss
 
     read_ssd(str(scenario_ssp), validate=True)  # the SSP 1.0 schema
     with zipfile.ZipFile(scenario_ssp) as zf:
-        assert sorted(zf.namelist()) == ["SystemStructure.ssd", "resources/PGK6_InverseDynamics_fmi2.fmu",
-                                         "resources/PGK6_Plant_fmi2.fmu"]
+        assert sorted(zf.namelist()) == ["SystemStructure.ssd", "resources/PGK6_InverseDynamics_PGK_A_fmi2.fmu",
+                                         "resources/PGK6_Plant_PGK_A_fmi2.fmu"]
     assert main(["ssp", "export", "--scenario", "model-based-control", "--out", str(tmp_path / "again.ssp")]) == 0
     out = capsys.readouterr().out
     assert "2 FMU component(s) (plant, invdyn), 0 connection(s)" in out
@@ -58,8 +58,8 @@ def test_a_scenario_round_trips_through_the_three_engines(scenario_ssp, tmp_path
     assert ours.time.size == 301
     assert np.abs(ours["plant.pose_Z"] - ours["plant.pose_Z"][0]).max() > 1e-3  # it moves: no constants compared
     with zipfile.ZipFile(scenario_ssp) as zf:
-        zf.extract("resources/PGK6_Plant_fmi2.fmu", tmp_path)
-    start = {v.name: v.start for v in read_model_description(str(tmp_path / "resources/PGK6_Plant_fmi2.fmu"))
+        zf.extract("resources/PGK6_Plant_PGK_A_fmi2.fmu", tmp_path)
+    start = {v.name: v.start for v in read_model_description(str(tmp_path / "resources/PGK6_Plant_PGK_A_fmi2.fmu"))
              .modelVariables}
     qm0 = np.array([float(start[f"Qm_{i}"]) for i in range(1, 7)])
     q = np.column_stack([ours[f"plant.q_{i}"] for i in range(1, 7)])
