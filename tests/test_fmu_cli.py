@@ -67,13 +67,15 @@ def test_build_from_a_user_robot_toml(tmp_path, capsys, monkeypatch):
 
     # the same build again with -q: cached, and not a line on stderr
     capsys.readouterr()
-    assert _run(["fmu", "build", "--robot", str(toml), "--fmi", "2", "--out", str(out), "--win64", "no", "-q"]) == 0
-    assert capsys.readouterr().err == ""
+    code, _, err = _main(["fmu", "build", "--robot", str(toml), "--fmi", "2", "--out", str(out), "--win64", "no", "-q"],
+                         capsys)
+    assert code == 0 and err == ""
     # the shipped robot into the same folder: two robots side by side, nothing overwritten
     if shared_cache:
         monkeypatch.setenv("PGK_COSIM_CACHE", shared_cache)          # its FMUs are built by other tests too
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    assert _run(["fmu", "build", "--fmi", "2", "--out", str(out), "--win64", "no", "-q", "--no-validate"]) == 0
+    assert _main(["fmu", "build", "--fmi", "2", "--out", str(out), "--win64", "no", "-q", "--no-validate"],
+                 capsys)[0] == 0
     after = {p.name: p.read_bytes() for p in out.iterdir()}
     assert {k: after[k] for k in before} == before
     assert sorted(set(after) - set(before)) == ["PGK6_InverseDynamics_PGK_A_fmi2.fmu",
@@ -117,11 +119,11 @@ def test_out_naming_an_existing_file_fails_before_any_work(tmp_path, capsys):
     code, out, err = _main(["fmu", "build", "--out", str(taken)], capsys)
     assert code == 2 and out == ""
     # the one line, and no progress line: nothing was generated, compiled or run before the check
-    assert err.strip().splitlines() == [f"cosim fmu build: error: --out: output folder {taken} exists and is not a "
-                                        "folder"]
+    [line] = err.strip().splitlines()
+    assert line.startswith("cosim fmu build: error: --out") and "must be a folder" in line and "is a file" in line
     assert taken.read_text() == "a file, not a folder"
     code, _, err = _main(["fmu", "build", "--out", str(taken / "sub")], capsys)
-    assert code == 2 and "cosim fmu build: error: --out:" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and "cosim fmu build: error: --out" in err and len(err.strip().splitlines()) == 1
 
 
 def test_help_states_each_default_once(capsys):

@@ -6,7 +6,7 @@ import json
 import zipfile
 from pathlib import Path
 
-from cosim.cli._common import HelpFormatter
+from cosim.cli._common import HelpFormatter, output_folder
 
 __all__ = ["add_parser"]
 
@@ -36,16 +36,12 @@ def add_parser(subparsers) -> None:
 
 
 def _build(args) -> int:
-    from fmus.build import output_folder
     from fmus.codegen import cross_compiler
 
     robot_file = getattr(args, "robot", None)
     if robot_file is not None and not robot_file.is_file():
         raise FileNotFoundError(f"--robot: no such file {robot_file}")
-    try:
-        out = output_folder(args.out)            # before any long work
-    except ValueError as exc:
-        raise ValueError(f"--out: {exc}") from exc
+    out = output_folder(args.out)            # before any long work
     if args.win64 == "yes" and cross_compiler("win64") is None:
         raise RuntimeError("--win64 yes: the mingw-w64 cross compiler x86_64-w64-mingw32-gcc is not installed "
                            "(Debian package gcc-mingw-w64-x86-64)")
