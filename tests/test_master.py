@@ -402,3 +402,31 @@ def test_a_block_feeding_its_own_feedthrough_input_sees_the_current_value():
     loop = PythonBlock("c", outfcn=lambda t, x, u, p: [0.5 * u[0]], inputs=["u"], outputs=["y"])
     with pytest.raises(AlgebraicLoopError, match=r"c\.(u|y).*c\.(u|y)"):
         System([loop], [("c.y", "c.u")]).run(t_end=1.0, h=0.5)
+
+
+def test_discrete_python_update_receives_the_block_step_h():
+    """A discrete update that declares ``h`` gets the block's own step (rate x macro step); one that does not is
+    called as before."""
+    from cosim.runtime.blocks import PythonBlock
+    from cosim.runtime.system import System
+
+    seen = []
+
+    def update(t, x, u, p, h):
+        seen.append((t, h))
+        return x + h * u
+
+    one = PythonBlock("one", outfcn=lambda t, x, u, p: [1.0], outputs=["y"], feedthrough=False)
+    fast = PythonBlock("fast", kind="discrete", updfcn=update, outfcn=lambda t, x, u, p: x, inputs=["u"],
+                       outputs=["y"], x0=[0.0], feedthrough=False)
+    slow = PythonBlock("slow", kind="discrete", updfcn=lambda t, x, u, p, **kw: x + kw["h"] * u,
+                       outfcn=lambda t, x, u, p: x, inputs=["u"], outputs=["y"], x0=[0.0], feedthrough=False, rate=4)
+    plain = PythonBlock("plain", kind="discrete", updfcn=lambda t, x, u, p: x + u, outfcn=lambda t, x, u, p: x,
+                        inputs=["u"], outputs=["y"], x0=[0.0], feedthrough=False)
+    res = System([one, fast, slow, plain], [("one.y", "fast.u"), ("one.y", "slow.u"), ("one.y", "plain.u")]).run(
+        t_end=0.8, h=0.1)
+    np.testing.assert_allclose(res["fast.y"][-1], 0.8, rtol=0, atol=1e-12)   # the integral of 1 over 0.8 s
+    np.testing.assert_allclose(res["slow.y"][-1], 0.8, rtol=0, atol=1e-12)   # two steps of 0.4 s
+    np.testing.assert_allclose(res["plain.y"][-1], 8.0, rtol=0, atol=1e-12)  # eight steps, no h
+    assert [round(h, 12) for _, h in seen] == [0.1] * 8
+    np.testing.assert_allclose([t for t, _ in seen], 0.1 * np.arange(8), rtol=0, atol=1e-12)

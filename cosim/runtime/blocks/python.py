@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
@@ -27,7 +28,10 @@ class PythonBlock(Block):
     updfcn : callable, optional
         ``updfcn(t, x, u, params)``: the state derivative ``dx/dt`` (``kind="continuous"``,
         integrated by RK4 with ``substeps`` stages per block step) or the next state
-        (``kind="discrete"``, applied once per block step). It may raise
+        (``kind="discrete"``, applied once per block step from ``t`` to ``t + h``). A discrete
+        update that declares a keyword parameter ``h`` (or ``**kwargs``) also gets the block's step
+        length ``h`` [s] (``rate`` times the macro step), ``updfcn(t, x, u, params, h=h)``, so a
+        discrete controller or filter need not copy the step into ``params``. It may raise
         :class:`StepDiscarded` to reject a step (the block then returns DISCARD, state unchanged).
     inputs, outputs : sequence of Port or str
     x0 : array_like, optional
@@ -55,6 +59,13 @@ class PythonBlock(Block):
     >>> res = System([step, lag], [("step.y", "lag.u")]).run(t_end=1.0, h=0.1)
     >>> bool(abs(res["lag.y"][-1] - (1.0 - np.exp(-2.0))) < 1e-8)
     True
+
+    A discrete integrator ``x(k+1) = x(k) + h u(k)`` that takes its step length from the master:
+
+    >>> acc = PythonBlock("acc", kind="discrete", updfcn=lambda t, x, u, p, h: x + h * u,
+    ...                   outfcn=lambda t, x, u, p: x, inputs=["u"], outputs=["y"], x0=[0.0], feedthrough=False)
+    >>> System([step, acc], [("step.y", "acc.u")]).run(t_end=1.0, h=0.25)["acc.y"].tolist()
+    [0.0, 0.25, 0.5, 0.75, 1.0]
     """
 
     can_rollback = True
@@ -81,6 +92,7 @@ class PythonBlock(Block):
         self.x = self.x0.copy()
         self._saved = self.x0.copy()
         self._objects = bool(self.u_obj.size or self.y_obj.size)
+        self._update_takes_h = kind == "discrete" and updfcn is not None and _accepts_keyword(updfcn, "h")
 
     def _inputs(self):
         """``u`` for the functions: the numeric inputs, or with String / Binary / 64-bit ports every input in port
@@ -118,7 +130,7 @@ class PythonBlock(Block):
             f, u, p = self.updfcn, self._inputs(), self.params
             try:
                 if self.kind == "discrete":
-                    x = np.asarray(f(t, self.x, u, p), dtype=float)
+                    x = np.asarray(f(t, self.x, u, p, h=h) if self._update_takes_h else f(t, self.x, u, p), dtype=float)
                 else:
                     x = rk4(lambda tj, xj: f(tj, xj, u, p), t, self.x, h, self.substeps)
             except StepDiscarded:
@@ -135,3 +147,13 @@ class PythonBlock(Block):
 
     def restore(self):
         self.x = self._saved.copy()
+
+
+def _accepts_keyword(function: Callable, name: str) -> bool:
+    """Whether ``function`` takes a keyword argument ``name`` (by name or through ``**kwargs``)."""
+    try:
+        params = inspect.signature(function).parameters.values()
+    except (TypeError, ValueError):  # a builtin without a signature: call it the plain way
+        return False
+    return any(q.kind is q.VAR_KEYWORD or (q.name == name and q.kind in (q.POSITIONAL_OR_KEYWORD, q.KEYWORD_ONLY))
+               for q in params)
