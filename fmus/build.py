@@ -2,7 +2,7 @@
 
 ``build_fmu(model, fmi_version)`` returns the path of a cached ``<name>_fmi<v>.fmu``:
 
-1. CasADi generates ``mdl_f``, ``mdl_g``, ``mdl_v`` and ``mdl_jvp`` (cse) through
+1. CasADi generates ``mdl_f``, ``mdl_g``, ``mdl_v``, ``mdl_z``, ``mdl_r`` and ``mdl_jvp`` (cse) through
    :func:`fmus.codegen.generate_sources`;
 2. the variable table becomes ``model_config.h`` (value-reference layout and tables);
 3. the shared glue ``fmus/c/fmi2_glue.c`` and ``fmi3_glue.c`` (which include ``fmu_core.c``) are
@@ -103,6 +103,7 @@ def _config_header(model: FmuModel, token: str, functions: list[ca.Function]) ->
         f"#define HAS_MODEL_EXCHANGE {int(model.has_model_exchange)}",
         f"#define SZ_ARG {sz_arg}", f"#define SZ_RES {sz_res}", f"#define SZ_IW {sz_iw}", f"#define SZ_W {sz_w}",
     ]
+    out += model.c_defines()  # events, sampling and feedback (fmus.model.FmuModel.c_defines)
     if model.has_solver:
         out += [f"#define VR_RTOL {table.vr('rel_tol')}", f"#define VR_ATOL {table.vr('abs_tol')}",
                 f"#define VR_SOLVER {table.vr('solver')}", f"#define VR_NSUB {table.vr('n_substeps')}",

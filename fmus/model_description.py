@@ -18,7 +18,8 @@ GENERATION_TOOL = "pgk-cosim fmus"
 
 LOG_CATEGORIES = (
     ("logStatusError", "errors: bad input, out-of-range parameters, calls in the wrong state, invalid states"),
-    ("logStatusDiscard", "doStep discarded: the DOPRI5 solver could not meet its tolerance"),
+    ("logStatusDiscard", "doStep discarded: the DOPRI5 solver could not meet its tolerance, or a step exceeded "
+                         "its sample or event budget"),
     ("logStatusWarning", "warnings"),
     ("logCalls", "trace of the FMI calls"),
 )
@@ -64,7 +65,7 @@ def model_description_tree(model: FmuModel, fmi_version: int, token: str) -> ET.
     if fmi_version == 2:
         root = _element(None, "fmiModelDescription", fmiVersion="2.0", modelName=model.name, guid=token,
                         description=model.description, generationTool=GENERATION_TOOL,
-                        variableNamingConvention="flat", numberOfEventIndicators="0")
+                        variableNamingConvention="flat", numberOfEventIndicators=str(model.n_events))
         if model.has_model_exchange:
             _element(root, "ModelExchange", modelIdentifier=ident, **caps)
         _element(root, "CoSimulation", modelIdentifier=ident, canHandleVariableCommunicationStepSize="true", **caps)
@@ -118,7 +119,7 @@ def model_description_tree(model: FmuModel, fmi_version: int, token: str) -> ET.
                                                       "dependencies": " ".join(str(index[d]) for d in deps)})
     else:
         for tag, items in (("Output", structure.outputs), ("ContinuousStateDerivative", structure.derivatives),
-                           ("InitialUnknown", structure.initial_unknowns)):
+                           ("InitialUnknown", structure.initial_unknowns), ("EventIndicator", structure.event_indicators)):
             for vr, deps in items.items():
                 ET.SubElement(model_structure, tag, {"valueReference": str(vr),
                                                      "dependencies": " ".join(map(str, deps))})

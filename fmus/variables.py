@@ -6,7 +6,7 @@ the Python names (:attr:`VariableTable.names`, :meth:`VariableTable.vr`).
 
 Value references are laid out in blocks so that the shared C core can address every block by an
 offset: ``time`` (0), states ``x``, derivatives ``der(x)``, inputs ``u``, model parameters ``p``,
-outputs ``y``, then the solver's Float64 parameters, then the Integer parameters.
+outputs ``y``, event indicators ``z``, then the solver's Float64 parameters, then the Integer parameters.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from symbolic.units import base_unit, canonical_unit
 __all__ = ["Signal", "Variable", "VariableTable", "KINDS"]
 
 # Variable kinds, in value-reference block order; the numbers match fmu_core.h KIND_*.
-KINDS = ("independent", "state", "derivative", "input", "fixed", "tunable", "output")
+KINDS = ("independent", "state", "derivative", "input", "fixed", "tunable", "output", "indicator")
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 

@@ -64,6 +64,49 @@ def discrete_model() -> FmuModel:
     )
 
 
+BALL = dict(h0=1.0, gravity=9.81, restitution=0.7)
+
+
+def ball_model(**overrides) -> FmuModel:
+    """A bouncing ball, h'' = -g, with a state event at h = 0 that reverses the velocity (restitution e).
+
+    The mode m of the indicator h is 0 below the floor: the reset ``v := -e v`` applies while m = 0 and the
+    ball still falls, so the event iteration reaches a fixed point after one bounce.
+    """
+    x, u, p, m = ca.SX.sym("x", 2), ca.SX.sym("u", 0), ca.SX.sym("p", 2), ca.SX.sym("m", 1)
+    h, v = x[0], x[1]
+    kw = dict(
+        name="BouncingBall",
+        f=ca.Function("f", [x, u, p, m], [ca.vertcat(v, -p[0])]),
+        g=ca.Function("g", [x, u, p, m], [ca.vertcat(h, v, p[0] * h + 0.5 * v ** 2)]),
+        indicator=ca.Function("z", [x, u, p], [h]),
+        reset=ca.Function("r", [x, u, p, m], [ca.vertcat(h, ca.if_else((m[0] == 0) * (v < 0), -p[1] * v, v))]),
+        states=(Signal("h", "m", start=BALL["h0"]), Signal("v", "m/s")),
+        parameters=(Signal("gravity", "m/s2", start=BALL["gravity"], min=0.0, max=100.0),
+                    Signal("restitution", start=BALL["restitution"], min=0.0, max=1.0)),
+        outputs=(Signal("height", "m"), Signal("velocity", "m/s"), Signal("energy", "J/kg")),
+        event_indicators=(Signal("floor_gap", "m", description="height above the floor: a bounce where it crosses 0"),),
+        default_experiment=(0.0, 2.0, 0.01),
+    )
+    kw.update(overrides)
+    return FmuModel(**kw)
+
+
+def ball_analytic(t, h0=BALL["h0"], gravity=BALL["gravity"], restitution=BALL["restitution"]):
+    """Height and velocity of the bouncing ball at times ``t`` (before its Zeno time), and the impact times."""
+    t = np.asarray(t, dtype=float)
+    impacts, v_up = [np.sqrt(2 * h0 / gravity)], [restitution * np.sqrt(2 * h0 * gravity)]
+    while len(impacts) < 60:
+        impacts.append(impacts[-1] + 2 * v_up[-1] / gravity)
+        v_up.append(restitution * v_up[-1])
+    h, v = h0 - 0.5 * gravity * t ** 2, -gravity * t
+    for tk, vk in zip(impacts, v_up):
+        after = t >= tk
+        h = np.where(after, vk * (t - tk) - 0.5 * gravity * (t - tk) ** 2, h)
+        v = np.where(after, vk - gravity * (t - tk), v)
+    return h, v, np.array(impacts)
+
+
 @functools.lru_cache(maxsize=None)
 def built(name: str, fmi_version: int):
     """Build once per process (and once per content hash on disk)."""
@@ -71,6 +114,8 @@ def built(name: str, fmi_version: int):
         return build_fmu(pendulum_model(), fmi_version)
     if name == "Filter2":
         return build_fmu(discrete_model(), fmi_version)
+    if name == "BouncingBall":
+        return build_fmu(ball_model(), fmi_version)
     from fmus.models.pgk6 import build_pgk6_fmus
 
     return build_pgk6_fmus(fmi_versions=(fmi_version,))[f"{name}_fmi{fmi_version}"]

@@ -95,6 +95,8 @@ def test_model_exchange_matches_the_golden_run(version):
 
 @pytest.mark.parametrize("version", [2, 3])
 def test_discrete_time_model_steps_at_its_sample_instants(version):
+    """y(k) = c x(k) + d u(k) is computed inside doStep from the input at the step's start and held: read after
+    doStep(t_k, Ts) it is y(k); before the first step it is the output's start value."""
     path = built("Filter2", version)
     md = description(path)
     assert md.modelExchange is None and md.coSimulation is not None
@@ -103,13 +105,38 @@ def test_discrete_time_model_steps_at_its_sample_instants(version):
     with instance(path) as (fmu, md, _):
         init(fmu, md)
         w_vr, y_vr, x_vr = vrs(md, ["w"]), vrs(md, ["y"]), vrs(md, ["z_1", "z_2"])
+        y_held = 0.0
         for k in range(20):
             w = math.sin(0.3 * k)
             set_real(fmu, md, w_vr, [w])
-            np.testing.assert_allclose(get_real(fmu, md, y_vr), [x[0] + 0.5 * w], rtol=1e-15, atol=1e-15)
+            assert get_real(fmu, md, y_vr)[0] == y_held                  # no direct feedthrough of w
             fmu.doStep(currentCommunicationPoint=0.01 * k, communicationStepSize=0.01)
+            np.testing.assert_allclose(get_real(fmu, md, y_vr), [x[0] + 0.5 * w], rtol=1e-15, atol=1e-15)
+            y_held = get_real(fmu, md, y_vr)[0]
             x = A @ x + np.array([0.0, 2.0 * w])
             np.testing.assert_allclose(get_real(fmu, md, x_vr), x, rtol=1e-14, atol=1e-15)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_discrete_time_steps_of_other_lengths_process_the_instants_they_span(version):
+    """Half steps process the instant at their start only; a step of 3 Ts processes three instants with the
+    input held; the sample grid is t_k = t0 + k Ts whatever the importer's steps."""
+    path = built("Filter2", version)
+    A, B = np.array([[0.9, 0.1], [-0.2, 0.8]]), np.array([0.0, 2.0])
+    with instance(path) as (fmu, md, _):
+        init(fmu, md)
+        w_vr, x_vr = vrs(md, ["w"]), vrs(md, ["z_1", "z_2"])
+        set_real(fmu, md, w_vr, [1.0])
+        x = np.array([1.0, 0.0])
+        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.005)     # instant 0
+        x = A @ x + B
+        np.testing.assert_allclose(get_real(fmu, md, x_vr), x, rtol=1e-15)
+        fmu.doStep(currentCommunicationPoint=0.005, communicationStepSize=0.005)   # no instant in [0.005, 0.01)
+        np.testing.assert_allclose(get_real(fmu, md, x_vr), x, rtol=1e-15)
+        fmu.doStep(currentCommunicationPoint=0.01, communicationStepSize=0.03)     # instants 1, 2, 3
+        for _ in range(3):
+            x = A @ x + B
+        np.testing.assert_allclose(get_real(fmu, md, x_vr), x, rtol=1e-14)
 
 
 @pytest.mark.parametrize("version", [2, 3])

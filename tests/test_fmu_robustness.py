@@ -7,6 +7,7 @@ import math
 import struct
 import subprocess
 import zipfile
+import zlib
 from ctypes import byref, c_double, c_int, c_void_p
 
 import numpy as np
@@ -16,7 +17,7 @@ from fmpy.fmi1 import FMICallException
 from _fmu_helpers import built, get_real, init, instance, set_int, set_real, vrs
 
 VERSIONS = [2, 3]
-HEADER = 80  # magic[8] + token[64] + size (unsigned long long)
+HEADER = 88  # magic[8] + version (uint32) + checksum (uint32, CRC-32 of the snapshot) + token[64] + size (uint64)
 
 
 def _api(fmu, version):
@@ -27,18 +28,28 @@ def _api(fmu, version):
 
 
 def _layout(md):
-    """Byte offsets of the fields of a serialized state (the ``Snapshot`` struct of fmu_core.h after the header)."""
+    """Byte offsets of the fields of a serialized state (the ``Snapshot`` struct of fmu_core.h after the header):
+    the doubles ``r``, ``m``, the four scalars, then the ints."""
     reals = [v.valueReference for v in md.modelVariables if v.type in ("Real", "Float64")]
     ints = [v for v in md.modelVariables if v.type in ("Integer", "Int32")]
     n_real = max(reals) + 1
-    i0 = HEADER + 8 * n_real
+    m = HEADER + 8 * n_real
+    start = m + 8 * max(md.numberOfEventIndicators, 1)
+    i0 = start + 32
     mode = i0 + 4 * max(len(ints), 1)
-    doubles = (mode + 16 + 7) // 8 * 8
+    end = mode + 20
     return dict(
-        r=HEADER, i=i0, ints={v.name: i0 + 4 * (v.valueReference - n_real) for v in ints},
+        r=HEADER, m=m, i=i0, ints={v.name: i0 + 4 * (v.valueReference - n_real) for v in ints},
+        start_time=start, last_successful_time=start + 8, h_next=start + 16, sample_index=start + 24,
         mode=mode, outputs_valid=mode + 4, derivatives_valid=mode + 8, validity_checked=mode + 12,
-        start_time=doubles, last_successful_time=doubles + 8, h_next=doubles + 16, sample_index=doubles + 24,
-        size=doubles + 32)
+        indicators_valid=mode + 16, size=(end + 7) // 8 * 8)
+
+
+def _with_checksum(blob: bytes) -> bytes:
+    """The serialized state with its CRC-32 recomputed, as a writer that knows the format would."""
+    b = bytearray(blob)
+    struct.pack_into("I", b, 12, zlib.crc32(bytes(b[HEADER:])))
+    return bytes(b)
 
 
 def _steps(fmu, t0, h, n):
@@ -66,7 +77,7 @@ def _corrupt(md, blob, field, value):
         struct.pack_into("q", b, lay[field], value)
     else:
         struct.pack_into("i", b, lay[field], value)
-    return bytes(b)
+    return _with_checksum(bytes(b))
 
 
 @pytest.mark.parametrize("version", VERSIONS)
@@ -86,6 +97,11 @@ def _corrupt(md, blob, field, value):
     ("h_next", math.inf, "h_next = inf"),
     ("last_successful_time", math.nan, "last_successful_time = nan"),
     ("sample_index", -3, "sample_index = -3"),
+    ("rel_tol", -1.58, "variable rel_tol = -1.58"),                       # parameters and states: in range
+    ("damping", -0.5, "variable damping = -0.5 is outside its range [0, 10]"),
+    ("g_over_l", 1e9, "variable g_over_l = 1000000000 is outside its range [0, 100]"),
+    ("phi", 5.0, "variable phi = 5 is outside its range [-3, 3]"),
+    ("torque", -11.0, "variable torque = -11 is outside its range [-10, 10]"),
 ])
 def test_corrupt_serialized_state_is_refused_with_the_field_named(version, field, value, message):
     with instance(built("Pendulum", version)) as (fmu, md, log):
@@ -110,6 +126,27 @@ def test_corrupt_serialized_state_is_refused_with_the_field_named(version, field
         assert np.array_equal(get_real(fmu, md, vrs(md, PENDULUM_OUT)), before)
         free(state)
         free(restored)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("change, message", [
+    (lambda b: struct.pack_into("d", b, HEADER + 8, 0.75), "checksum mismatch"),          # phi, checksum kept
+    (lambda b: struct.pack_into("I", b, 8, 1), "state format version 1, this FMU reads version 2"),
+    (lambda b: b.__setitem__(slice(0, 8), b"FMUSTAX\0"), "not a serialized FMU state"),
+])
+def test_serialized_state_carries_a_version_and_a_checksum(version, change, message):
+    with instance(built("Pendulum", version)) as (fmu, md, log):
+        init(fmu, md)
+        get, _, free, ser, deser = _api(fmu, version)
+        state = get()
+        blob = bytearray(ser(state))
+        free(state)
+        assert struct.unpack_from("I", blob, 8)[0] == 2                          # the format version
+        assert struct.unpack_from("I", blob, 12)[0] == zlib.crc32(bytes(blob[HEADER:]))
+        change(blob)
+        with pytest.raises(FMICallException):
+            deser(bytes(blob))
+        assert message in log.text(), log.text()
 
 
 @pytest.mark.parametrize("version", VERSIONS)
@@ -205,10 +242,18 @@ def test_terminate_at_an_out_of_domain_model_exchange_state_warns_and_terminates
         fmu.setContinuousStates((c_double * 2)(3.5, 0.0), 2)
         status = fmu.dll[f"fmi{version}Terminate"](c_void_p(fmu.component))
         assert status == 1                                        # Warning: terminated, outputs not refreshed
-        assert "keep their last values" in log.text()
+        assert "cannot be evaluated at the final state" in log.text()
         with pytest.raises(FMICallException):
             set_real(fmu, md, vrs(md, ["torque"]), [0.1])
         assert "SetReal must not be called in Terminated" in log.text()
+    with instance(built("Pendulum", version), kind="me") as (fmu, md, log):
+        init(fmu, md)
+        fmu.enterContinuousTimeMode()
+        fmu.setContinuousStates((c_double * 2)(3.5, 0.0), 2)
+        assert fmu.dll[f"fmi{version}Terminate"](c_void_p(fmu.component)) == 1
+        with pytest.raises(FMICallException):                     # a stale output is never returned as OK
+            get_real(fmu, md, vrs(md, ["energy"]))
+        assert "energy (output) is not available" in log.text()
 
 
 # -- 4. FMI 3 solver failure: Discard, no early return ------------------------------------------------

@@ -45,6 +45,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2Boolean visible, fmi2Boolean loggingOn)
 {
     Fmi2Instance *c;
+    char problem[300];
     (void)fmuResourceLocation;
     (void)visible;
     if (functions == NULL || instanceName == NULL) {
@@ -66,6 +67,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
 #endif
+    if (core_build_problem(problem, sizeof problem) != NULL) {
+        if (functions->logger != NULL) {
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
+                              "fmi2Instantiate: the FMU refuses to start: %s", problem);
+        }
+        return NULL;
+    }
     c = (Fmi2Instance *)calloc(1, sizeof *c);
     if (c == NULL) {
         return NULL;
@@ -249,20 +257,20 @@ fmi2Status fmi2EnterEventMode(fmi2Component c)
 
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info)
 {
+    int x_changed = 0;
+    Status status;
     CHECK_INSTANCE(c);
-    if (!core_mode_ok(CORE(c), BIT(MODE_EVENT), "fmi2NewDiscreteStates")) {
-        return fmi2Error;
-    }
     if (info == NULL) {
         return (fmi2Status)core_error(CORE(c), "fmi2NewDiscreteStates: NULL eventInfo");
     }
-    info->newDiscreteStatesNeeded = fmi2False;
+    status = core_update_discrete(CORE(c), &x_changed, "fmi2NewDiscreteStates");
+    info->newDiscreteStatesNeeded = fmi2False; /* the whole event iteration ran in this call */
     info->terminateSimulation = fmi2False;
     info->nominalsOfContinuousStatesChanged = fmi2False;
-    info->valuesOfContinuousStatesChanged = fmi2False;
+    info->valuesOfContinuousStatesChanged = x_changed ? fmi2True : fmi2False;
     info->nextEventTimeDefined = fmi2False;
     info->nextEventTime = 0.0;
-    return fmi2OK;
+    return (fmi2Status)status;
 }
 
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c)
@@ -278,19 +286,17 @@ fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c)
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation)
 {
-    Instance *core;
+    int enter = 0;
+    Status status;
     CHECK_INSTANCE(c);
-    core = CORE(c);
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (!core_mode_ok(core, BIT(MODE_CONTINUOUS), "fmi2CompletedIntegratorStep")) {
-        return fmi2Error;
-    }
     if (enterEventMode == NULL || terminateSimulation == NULL) {
-        return (fmi2Status)core_error(core, "fmi2CompletedIntegratorStep: NULL output pointer");
+        return (fmi2Status)core_error(CORE(c), "fmi2CompletedIntegratorStep: NULL output pointer");
     }
-    *enterEventMode = fmi2False;
+    status = core_completed_step(CORE(c), &enter); /* Discard for a state outside the domain */
+    *enterEventMode = enter ? fmi2True : fmi2False;
     *terminateSimulation = fmi2False;
-    return (fmi2Status)check_valid(core, core->s.r + VR_X); /* Discard for a state outside the domain */
+    return (fmi2Status)status;
 }
 
 fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time)
@@ -314,8 +320,7 @@ fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx
 fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni)
 {
     CHECK_INSTANCE(c);
-    (void)eventIndicators;
-    return (fmi2Status)core_no_variables(CORE(c), ni, "fmi2GetEventIndicators");
+    return (fmi2Status)core_get_indicators(CORE(c), eventIndicators, ni);
 }
 
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx)

@@ -31,6 +31,7 @@ static Fmi3Instance *fmi3_new(fmi3String instanceName, fmi3String token, fmi3Boo
                               int is_cosimulation)
 {
     Fmi3Instance *c;
+    char problem[300];
     if (instanceName == NULL) {
         return NULL;
     }
@@ -38,6 +39,14 @@ static Fmi3Instance *fmi3_new(fmi3String instanceName, fmi3String token, fmi3Boo
         if (logMessage != NULL) {
             logMessage(environment, fmi3Error, "logStatusError",
                        "fmi3Instantiate: wrong instantiationToken (expected " INSTANTIATION_TOKEN ")");
+        }
+        return NULL;
+    }
+    if (core_build_problem(problem, sizeof problem) != NULL) {
+        if (logMessage != NULL) {
+            char message[400];
+            snprintf(message, sizeof message, "fmi3Instantiate: the FMU refuses to start: %s", problem);
+            logMessage(environment, fmi3Error, "logStatusError", message);
         }
         return NULL;
     }
@@ -512,17 +521,17 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discrete
                                     fmi3Boolean *valuesOfContinuousStatesChanged, fmi3Boolean *nextEventTimeDefined,
                                     fmi3Float64 *nextEventTime)
 {
+    int x_changed = 0;
+    Status status;
     CHECK_INSTANCE(instance);
-    if (!core_mode_ok(CORE(instance), BIT(MODE_EVENT), "fmi3UpdateDiscreteStates")) {
-        return fmi3Error;
-    }
-    if (discreteStatesNeedUpdate) *discreteStatesNeedUpdate = fmi3False;
+    status = core_update_discrete(CORE(instance), &x_changed, "fmi3UpdateDiscreteStates");
+    if (discreteStatesNeedUpdate) *discreteStatesNeedUpdate = fmi3False; /* the whole iteration ran here */
     if (terminateSimulation) *terminateSimulation = fmi3False;
     if (nominalsOfContinuousStatesChanged) *nominalsOfContinuousStatesChanged = fmi3False;
-    if (valuesOfContinuousStatesChanged) *valuesOfContinuousStatesChanged = fmi3False;
+    if (valuesOfContinuousStatesChanged) *valuesOfContinuousStatesChanged = x_changed ? fmi3True : fmi3False;
     if (nextEventTimeDefined) *nextEventTimeDefined = fmi3False;
     if (nextEventTime) *nextEventTime = 0.0;
-    return fmi3OK;
+    return (fmi3Status)status;
 }
 
 fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance)
@@ -538,19 +547,17 @@ fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance)
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation)
 {
-    Instance *core;
+    int enter = 0;
+    Status status;
     CHECK_INSTANCE(instance);
-    core = CORE(instance);
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (!core_mode_ok(core, BIT(MODE_CONTINUOUS), "fmi3CompletedIntegratorStep")) {
-        return fmi3Error;
-    }
     if (enterEventMode == NULL || terminateSimulation == NULL) {
-        return (fmi3Status)core_error(core, "fmi3CompletedIntegratorStep: NULL output pointer");
+        return (fmi3Status)core_error(CORE(instance), "fmi3CompletedIntegratorStep: NULL output pointer");
     }
-    *enterEventMode = fmi3False;
+    status = core_completed_step(CORE(instance), &enter); /* Discard for a state outside the domain */
+    *enterEventMode = enter ? fmi3True : fmi3False;
     *terminateSimulation = fmi3False;
-    return (fmi3Status)check_valid(core, core->s.r + VR_X); /* Discard for a state outside the domain */
+    return (fmi3Status)status;
 }
 
 fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time)
@@ -576,8 +583,7 @@ fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[], size_t nEventIndicators)
 {
     CHECK_INSTANCE(instance);
-    (void)eventIndicators;
-    return (fmi3Status)core_no_variables(CORE(instance), nEventIndicators, "fmi3GetEventIndicators");
+    return (fmi3Status)core_get_indicators(CORE(instance), eventIndicators, nEventIndicators);
 }
 
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[], size_t nContinuousStates)
@@ -599,7 +605,7 @@ fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventI
     if (nEventIndicators == NULL) {
         return (fmi3Status)core_error(CORE(instance), "fmi3GetNumberOfEventIndicators: NULL pointer");
     }
-    *nEventIndicators = 0;
+    *nEventIndicators = (size_t)NZ;
     return fmi3OK;
 }
 

@@ -1,8 +1,8 @@
-/* Shared FMI core: per-instance memory, variable access, solvers, FMU state.
+/* Shared FMI core: per-instance memory, variable access, solvers, state events, FMU state.
  *
  * Model independent. Everything model specific comes from the generated
  * "model_config.h" (sizes, value-reference layout, variable tables) and the
- * CasADi-generated functions mdl_f, mdl_g, mdl_v and mdl_jvp.
+ * CasADi-generated functions mdl_f, mdl_g, mdl_v, mdl_z, mdl_r and mdl_jvp.
  *
  * The FMI 2.0 glue (fmi2_glue.c) and the FMI 3.0 glue (fmi3_glue.c) are thin
  * translations of the FMI calls onto the functions declared here. The build is
@@ -37,7 +37,8 @@ enum {
     KIND_INPUT = 3,
     KIND_FIXED = 4,
     KIND_TUNABLE = 5,
-    KIND_OUTPUT = 6
+    KIND_OUTPUT = 6,
+    KIND_INDICATOR = 7
 };
 
 /* Log categories (indices into Instance.category_on). */
@@ -49,18 +50,21 @@ enum { SOLVER_RK4 = 1, SOLVER_DOPRI5 = 2 };
 typedef void (*LogFunction)(void *instance, int status, const char *category, const char *message);
 
 /* Everything that FMU state get/set/serialize must restore. Plain data only,
- * so that a snapshot is a memcpy and serialization is bytes + header. */
+ * so that a snapshot is a memcpy and serialization is bytes + header. The 8-byte
+ * fields come first, so that the layout has no inner padding. */
 typedef struct {
     double r[N_REAL];          /* all Float64 variables, indexed by value reference */
-    int i[N_INT_ALLOC];        /* Integer variables, indexed by vr - VR_INT0 */
-    int mode;
-    int outputs_valid;         /* r[VR_Y..] is up to date with x, u, p */
-    int derivatives_valid;     /* r[VR_DX..] is up to date with x, u, p */
-    int validity_checked;      /* the validity margins passed for the current x, u, p */
+    double m[NZ_ALLOC];        /* modes: m[j] = 1 while event indicator j was > 0 at the last event, else 0 */
     double start_time;
     double last_successful_time;
     double h_next;             /* DOPRI5 step size proposal carried between doSteps */
-    long long sample_index;    /* discrete-time models: index k of the current sample */
+    long long sample_index;    /* discrete-time models: index k of the next sample to process */
+    int i[N_INT_ALLOC];        /* Integer variables, indexed by vr - VR_INT0 */
+    int mode;
+    int outputs_valid;         /* r[VR_Y..] is up to date with x, u, p (always true for held discrete outputs) */
+    int derivatives_valid;     /* r[VR_DX..] is up to date with x, u, p */
+    int validity_checked;      /* the validity margins passed for the current x, u, p */
+    int indicators_valid;      /* r[VR_Z..] is up to date with x, u, p */
 } Snapshot;
 
 /* An FMU state handed to the importer: a snapshot in the instance's list of allocated states. */
@@ -87,6 +91,13 @@ typedef struct {
     double k[7][NX_ALLOC];
     double xs[NX_ALLOC];
     double xn[NX_ALLOC];
+    /* event location: the state and indicators at the start of the step (xa, za), at the earliest
+     * crossing found so far (xe, ze) and at a trial point (xt, zt) */
+    double za[NZ_ALLOC], ze[NZ_ALLOC], zt[NZ_ALLOC];
+    double xe[NX_ALLOC], xt[NX_ALLOC];
+    /* evaluations land here first: only finite values reach the instance's variables */
+    double y_tmp[NY_ALLOC], dx_tmp[NX_ALLOC];
+    double u_eff[NU_ALLOC];   /* discrete free run: the inputs with the fed-back outputs in place */
     double seed_x[NX_ALLOC], seed_u[NU_ALLOC], seed_p[NP_ALLOC];
     double sens_dx[NX_ALLOC], sens_y[NY_ALLOC];
     double margin[NV_ALLOC];
