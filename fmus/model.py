@@ -545,7 +545,7 @@ class FmuModel:
                 f"One doStep processes at most max_samples instants (tunable Integer, default {self.max_samples}): "
                 "a longer step advances by max_samples whole samples, to the instant of the next unprocessed "
                 "sample, and returns Discard with the reason logged; its time is the last successful time, from "
-                "which the importer may continue. The FMU has no RK4/DOPRI5 solver parameters.")
+                "which the importer may continue. There is no ODE solver and there are no solver parameters.")
             if self.feedback:
                 pairs = ", ".join(f"{o} replaces {i}" for o, i in self.feedback)
                 text.append(

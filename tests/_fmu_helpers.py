@@ -232,16 +232,16 @@ def set_int(fmu, md, vr, values):
 
 
 def narx_one_step(path, U, Y, input_names, output_names, h: float) -> np.ndarray:
-    """Feed a ``NARX_<name>`` FMU one sample at a time, with measured outputs as ``<name>_prev``
-    (one-step-ahead use); returns its estimates ``y_hat(k)``, one row per sample."""
+    """Feed a ``NARX_<name>`` FMU one sample per doStep, with the measured outputs ``y(k)`` as inputs named after
+    the output channels (one-step-ahead use); returns its estimates ``y_hat(k)``, read after the doStep of
+    sample ``k`` (they are computed from the inputs at the step's start and held), one row per sample."""
     got = []
     with instance(path) as (fmu, md, _):
         init(fmu, md)
-        in_vr = vrs(md, [*input_names, *[f"{n}_prev" for n in output_names]])
+        in_vr = vrs(md, [*input_names, *output_names])
         out_vr = vrs(md, [f"{n}_hat" for n in output_names])
         for k in range(len(U)):
-            y_prev = Y[k - 1] if k else np.zeros(Y.shape[1])
-            set_real(fmu, md, in_vr, [*U[k], *y_prev])
+            set_real(fmu, md, in_vr, [*U[k], *Y[k]])
+            fmu.doStep(currentCommunicationPoint=h * k, communicationStepSize=h)
             got.append(get_real(fmu, md, out_vr))
-            fmu.doStep(currentCommunicationPoint=h * k, communicationStepSize=h)  # shifts the delay line
     return np.array(got)

@@ -69,8 +69,14 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 #endif
     if (core_build_problem(problem, sizeof problem) != NULL) {
         if (functions->logger != NULL) {
-            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
-                              "fmi2Instantiate: the FMU refuses to start: %s", problem);
+            /* formatted here, without '%': importers treat the message itself as a printf format */
+            char message[400];
+            size_t n;
+            snprintf(message, sizeof message, "fmi2Instantiate: the FMU refuses to start: %s", problem);
+            for (n = 0; message[n] != '\0'; n++) {
+                if (message[n] == '%') message[n] = '#';
+            }
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError", message);
         }
         return NULL;
     }
