@@ -74,7 +74,9 @@ def model_description_tree(model: FmuModel, fmi_version: int, token: str) -> ET.
                         instantiationToken=token, description=model.description, generationTool=GENERATION_TOOL,
                         variableNamingConvention="flat")
         if model.has_model_exchange:
-            _element(root, "ModelExchange", modelIdentifier=ident, **caps)
+            # CompletedIntegratorStep reports Discards of invalid states and events an importer's root finder
+            # missed; FMI 3 importers call it only when asked to (FMI 2 always does)
+            _element(root, "ModelExchange", modelIdentifier=ident, needsCompletedIntegratorStep="true", **caps)
         _element(root, "CoSimulation", modelIdentifier=ident, canHandleVariableCommunicationStepSize="true",
                  mightReturnEarlyFromDoStep="false", **caps)
     if table.units:

@@ -436,7 +436,9 @@ static Status update_indicators(Instance *c)
     if (bad != 0) {
         return indicator_error(c, bad, c->zt, "");
     }
-    for (j = 0; j < NZ; j++) c->s.r[VR_Z + j] = c->zt[j];
+    /* The importer sees z - DBL_MIN while the mode is 0: leaving z = 0 upwards (a joint starting to move from
+     * rest) is then a sign change its root finder reports, and not a zero it ignores. */
+    for (j = 0; j < NZ; j++) c->s.r[VR_Z + j] = c->s.m[j] != 0.0 ? c->zt[j] : c->zt[j] - DBL_MIN;
     c->s.indicators_valid = 1;
 #else
     (void)c;

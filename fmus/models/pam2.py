@@ -15,7 +15,15 @@ Variables (flat names, SI units)
   start values from the TOML used at build time; geometry and muscle constants are fixed,
   valve, friction, hysteresis and contact are tunable;
 * validity: the Tondu-Lopez law holds while each muscle contraction stays below ``1/k``;
-  leaving it is an FMI error naming the muscle.
+  leaving it is an FMI error naming the muscle;
+* state events (the default, ``events=True``): the contact of the tip with the pad and the force
+  sensor, the pull-only muscle forces and ``|q_dot|`` of the Dahl elements are the exact switches of
+  :func:`symbolic.pam2.model.model_functions` ``(events=True)``, with the event indicators
+  ``contact_depth``, ``contact_push``, ``force_1a`` .. ``force_2b``, ``rate_1``, ``rate_2``: Model
+  Exchange offers them to the importer, Co-Simulation locates them inside ``doStep``, so the contact
+  onset does not depend on the step size. The smoothing widths stay parameters but the event form
+  does not use them. ``events=False`` exports the smooth form, the one :class:`~symbolic.pam2.PAMArm`
+  simulates (how the two relate: :mod:`symbolic.pam2.model`).
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ from fmus.model import FmuModel, SolverDefaults
 from fmus.variables import Signal
 from symbolic.pam2 import (PARAMETER_KEYS, PARAMETER_MIN, PARAMETER_NAMES, PARAMETER_UNITS, STATE_NAMES,
                            STATE_UNITS, PAMArm)
+from symbolic.pam2.model import INDICATOR_NAMES, INDICATOR_UNITS, model_functions
 
 __all__ = ["pam2_model", "build_pam2_fmus", "MODEL_NAME"]
 
@@ -37,7 +46,20 @@ _FIXED_SECTIONS = ("muscle", "links")
 _OUTPUT_STATES = STATE_NAMES[:8]
 
 
-def pam2_model(arm: PAMArm | None = None, solver: SolverDefaults | None = None) -> FmuModel:
+_SMOOTHING = {"muscle_force_smoothing", "joints_velocity_smoothing", "contact_smoothing"}
+_INDICATOR_TEXT = {
+    "contact_depth": "penetration of the tip into the pad: contact while > 0",
+    "contact_push": "1 + damping * penetration rate: the pad pushes while > 0",
+    "force_1a": "Tondu-Lopez force law of muscle 1a: it pulls while > 0",
+    "force_1b": "Tondu-Lopez force law of muscle 1b: it pulls while > 0",
+    "force_2a": "Tondu-Lopez force law of muscle 2a: it pulls while > 0",
+    "force_2b": "Tondu-Lopez force law of muscle 2b: it pulls while > 0",
+    "rate_1": "joint 1 rate: the sign of |q_dot_1| in the Dahl element",
+    "rate_2": "joint 2 rate: the sign of |q_dot_2| in the Dahl element",
+}
+
+
+def pam2_model(arm: PAMArm | None = None, solver: SolverDefaults | None = None, events: bool = True) -> FmuModel:
     """The :class:`~fmus.model.FmuModel` of the arm (default parameter set PAM2-A).
 
     Parameters
@@ -45,15 +67,19 @@ def pam2_model(arm: PAMArm | None = None, solver: SolverDefaults | None = None) 
     arm : PAMArm, optional
     solver : SolverDefaults, optional
         doStep solver defaults; RK4 with 10 sub-steps by default (5 ms at a 50 ms step).
+    events : bool
+        The exact switches as state events (default), or the smooth form of ``arm.functions``.
     """
     arm = PAMArm.default() if arm is None else arm
-    fns = arm.functions
+    fns = model_functions(events=True) if events else arm.functions
     pvec = arm.parameter_vector
     x0 = arm.rest_state()
     lo_v, hi_v = arm.voltage_range
     x, u, p = ca.SX.sym("x", len(STATE_NAMES)), ca.SX.sym("u", 2), ca.SX.sym("p", len(PARAMETER_NAMES))
-    y = fns["outputs"](x, u, p)[:3]
-    g = ca.Function("g", [x, u, p], [y])
+    m = ca.SX.sym("m", len(INDICATOR_NAMES))
+    xup = [x, u, p, m] if events else [x, u, p]
+    y = fns["outputs"](*xup)[:3]
+    g = ca.Function("g", xup, [y])
     # validity: contraction of each muscle below 1/k (index of p by name)
     ix = {n: i for i, n in enumerate(PARAMETER_NAMES)}
     k, eps0, l0 = p[ix["muscle_end_correction"]], p[ix["muscle_precontraction"]], p[ix["muscle_nominal_length"]]
@@ -62,7 +88,7 @@ def pam2_model(arm: PAMArm | None = None, solver: SolverDefaults | None = None) 
     for j in range(2):
         for sign in (1, -1):
             margins.append(1.0 / k - (eps0 + sign * r[j] * x[j] / l0))
-    valid = ca.Function("valid", [x, u, p], [ca.vertcat(*margins)])
+    valid = ca.Function("valid", xup, [ca.vertcat(*margins)])
 
     state_desc = {
         "q_1": "joint 1 angle from the downward vertical", "q_2": "joint 2 angle relative to link 1",
@@ -86,15 +112,22 @@ def pam2_model(arm: PAMArm | None = None, solver: SolverDefaults | None = None) 
     for name, unit, value, lower, (section, key, _) in zip(PARAMETER_NAMES, PARAMETER_UNITS, pvec, PARAMETER_MIN,
                                                             PARAMETER_KEYS):
         lo = lower if math.isfinite(lower) else -math.inf
-        params.append(Signal(name, unit, start=float(value), min=lo, description=f"{section}.{key} [{unit}]"))
+        unused = " (unused: the event form switches exactly)" if events and name in _SMOOTHING else ""
+        params.append(Signal(name, unit, start=float(value), min=lo,
+                             description=f"{section}.{key} [{unit}]{unused}"))
         if section in _FIXED_SECTIONS:
             fixed.append(name)
     outputs = (Signal("y_1", "rad", description="joint 1 encoder angle"),
                Signal("y_2", "rad", description="joint 2 encoder angle"),
                Signal("y_F", "N", description="end-effector force sensor (compliant pad)"))
+    indicators = {}
+    if events:
+        indicators = dict(indicator=fns["indicators"], event_indicators=tuple(
+            Signal(n, unit, description=_INDICATOR_TEXT[n]) for n, unit in zip(INDICATOR_NAMES, INDICATOR_UNITS)))
     return FmuModel(
         name=MODEL_NAME,
         f=fns["ode"],
+        **indicators,
         g=g,
         states=tuple(states),
         inputs=inputs,
@@ -108,13 +141,15 @@ def pam2_model(arm: PAMArm | None = None, solver: SolverDefaults | None = None) 
         valid_message="a muscle is contracted beyond the validity of the Tondu-Lopez force law",
         solver=solver or SolverDefaults(method="rk4", n_substeps=10),
         description=f"2-axis PAM arm of seed 001 ({arm.params.name}): antagonistic MAS-10 pairs, MPYE-5 valves, "
-                    "2-link arm, Dahl hysteresis, compliant contact with force sensor",
+                    "2-link arm, Dahl hysteresis, compliant contact with force sensor"
+                    + (" (switches as state events)" if events else " (smoothed switches)"),
         default_experiment=(0.0, 2.0, 0.05),
     )
 
 
-def build_pam2_fmus(arm: PAMArm | None = None, fmi_versions=(2, 3), out_dir=None) -> dict:
-    """Build ``PAM2_Plant`` for each FMI version; returns ``{"PAM2_Plant_fmi<v>": path}``."""
+def build_pam2_fmus(arm: PAMArm | None = None, fmi_versions=(2, 3), out_dir=None, events: bool = True) -> dict:
+    """Build ``PAM2_Plant`` for each FMI version; returns ``{"PAM2_Plant_fmi<v>": path}`` (``events``: see
+    :func:`pam2_model`)."""
     from fmus.build import build_fmus
 
-    return build_fmus(pam2_model(arm), fmi_versions=fmi_versions, out_dir=out_dir)
+    return build_fmus(pam2_model(arm, events=events), fmi_versions=fmi_versions, out_dir=out_dir)

@@ -50,6 +50,28 @@ Input ``u`` (2): valve voltages u_1, u_2 [V], valid range [voltage_min, voltage_
 
 Output ``y`` (7): ``y_1, y_2`` [rad], ``y_F`` [N], ``p_1a, p_1b, p_2a, p_2b`` [Pa].
 
+Smooth switches and their exact, event form
+-------------------------------------------
+Three switches of the arm are smoothed above so that a fixed-step integrator can cross them: the
+penetration ``d+`` (softplus of width ``w_c``), the pull-only muscle force ``smax0`` (width
+``f_eps``) and ``|q_dot|`` of the Dahl element (width ``v_eps``); the Hunt-Crossley force is clipped
+at 0 (``max``). ``model_functions(events=True)`` gives the same arm with each switch exact and
+driven by a mode ``m`` that holds between state events (:data:`INDICATOR_NAMES`, the indicators
+``z`` of the ``"indicators"`` Function; ``m_i = 1`` while ``z_i > 0`` at the last event)::
+
+    d+ = m_c d                      z_c  = d                (contact, 1 when the tip presses the pad)
+    F_c = m_r k_c d+ (1 + a_c d_dot) z_r  = 1 + a_c d_dot   (the pad only pushes)
+    F = m_F F_raw                   z_F  = F_raw            (per muscle: it only pulls)
+    |q_dot| = (2 m_v - 1) q_dot     z_v  = q_dot            (per joint, the Dahl element)
+
+The valve saturation ``clip`` depends on the input alone, which is held over a co-simulation step,
+so it needs no event. How the two forms relate: each smooth term differs from its exact one by at
+most ``w_c ln 2`` (penetration), ``f_eps / 2`` (muscle force) and ``v_eps`` (``|q_dot|``), and the
+smooth model tends to the event model as the widths go to 0. The smooth form serves the sampled
+simulation of :class:`~symbolic.pam2.arm.PAMArm` (RK4 without event location, the identification
+data); the event form is the ``PAM2_Plant`` FMU (:mod:`fmus.models.pam2`), whose contact onset no
+longer depends on the step size.
+
 The parameters (``p``) and their TOML file: :mod:`symbolic.pam2.parameters`; the arm as a Python object:
 :class:`symbolic.pam2.arm.PAMArm`.
 
@@ -79,6 +101,8 @@ __all__ = [
     "INPUT_UNITS",
     "OUTPUT_NAMES",
     "OUTPUT_UNITS",
+    "INDICATOR_NAMES",
+    "INDICATOR_UNITS",
     "model_functions",
     "step_function",
 ]
@@ -89,6 +113,9 @@ INPUT_NAMES = ("u_1", "u_2")
 INPUT_UNITS = ("V", "V")
 OUTPUT_NAMES = ("y_1", "y_2", "y_F", "p_1a", "p_1b", "p_2a", "p_2b")
 OUTPUT_UNITS = ("rad", "rad", "N", "Pa", "Pa", "Pa", "Pa")
+INDICATOR_NAMES = ("contact_depth", "contact_push", "force_1a", "force_1b", "force_2a", "force_2b",
+                   "rate_1", "rate_2")
+INDICATOR_UNITS = ("m", "1", "N", "N", "N", "N", "rad/s", "rad/s")
 
 
 
@@ -105,27 +132,37 @@ class _Symbols:
             setattr(self, name, p[i])
 
 
-def _muscle_force(pressure, contraction, s: _Symbols):
-    """Tondu-Lopez static force [N] of one muscle at gauge ``pressure`` [Pa] and ``contraction`` [-]."""
+def _muscle_raw(pressure, contraction, s: _Symbols):
+    """Tondu-Lopez static force law [N] of one muscle before the pull-only switch."""
     alpha0 = s.muscle_braid_angle
     a = 3.0 / ca.tan(alpha0) ** 2
     b = 1.0 / ca.sin(alpha0) ** 2
     area = math.pi / 4.0 * s.muscle_inner_diameter ** 2
-    raw = area * pressure * (a * (1.0 - s.muscle_end_correction * contraction) ** 2 - b)
+    return area * pressure * (a * (1.0 - s.muscle_end_correction * contraction) ** 2 - b)
+
+
+def _muscle_force(pressure, contraction, s: _Symbols):
+    """Tondu-Lopez static force [N] of one muscle at gauge ``pressure`` [Pa] and ``contraction`` [-]."""
+    raw = _muscle_raw(pressure, contraction, s)
     return 0.5 * (raw + ca.sqrt(raw ** 2 + s.muscle_force_smoothing ** 2))
 
 
-def model_functions() -> dict[str, ca.Function]:
+def model_functions(events: bool = False) -> dict[str, ca.Function]:
     """The named Functions of the arm (their inputs and outputs are named too; see :class:`~symbolic.pam2.arm.PAMArm`).
 
     ``"ode"`` (x, u, p) -> xdot; ``"outputs"`` (x, u, p) -> y; ``"energy"`` (x, p) -> (T, V) [J];
     ``"power"`` (x, u, p) -> (P_muscle, P_hysteresis, P_contact, P_viscous) [W]; ``"muscle_force"``
     (pressure, contraction, p) -> F [N]; ``"muscle_torque"`` (x, p) -> (tau_m [N.m], F [N] of the four
     muscles); ``"kinematics"`` (q, p) -> (tip [m], J_tip, M).
+
+    With ``events=True`` (module docstring: the exact, event form) ``"ode"``, ``"outputs"``, ``"power"`` and
+    ``"muscle_torque"`` take the modes ``m`` (8, :data:`INDICATOR_NAMES`) as a last input, and
+    ``"indicators"`` (x, u, p) -> z (8) is added.
     """
     x = ca.SX.sym("x", len(STATE_NAMES))
     u = ca.SX.sym("u", len(INPUT_NAMES))
     p = ca.SX.sym("p", len(PARAMETER_NAMES))
+    m = ca.SX.sym("m", len(INDICATOR_NAMES))
     s = _Symbols(p)
     q, qd, pr, z = x[0:2], x[2:4], x[4:8], x[8:10]
 
@@ -152,12 +189,19 @@ def model_functions() -> dict[str, ca.Function]:
 
     # Antagonistic pairs: agonist shortens as q grows.
     eps0, l0 = s.muscle_precontraction, s.muscle_nominal_length
-    f = ca.vertcat(*[_muscle_force(pr[2 * j + side], eps0 + (1 - 2 * side) * r[j] * q[j] / l0, s)
-                     for j in range(2) for side in range(2)])
+    f_raw = ca.vertcat(*[_muscle_raw(pr[2 * j + side], eps0 + (1 - 2 * side) * r[j] * q[j] / l0, s)
+                         for j in range(2) for side in range(2)])
+    if events:
+        f = m[2:6] * f_raw
+    else:
+        f = 0.5 * (f_raw + ca.sqrt(f_raw ** 2 + s.muscle_force_smoothing ** 2))
     tau_m = ca.vertcat(r[0] * (f[0] - f[1]), r[1] * (f[2] - f[3]))
 
     # Dahl hysteresis elements.
-    v_abs = ca.sqrt(qd ** 2 + s.joints_velocity_smoothing ** 2) - s.joints_velocity_smoothing
+    if events:
+        v_abs = (2 * m[6:8] - 1) * qd
+    else:
+        v_abs = ca.sqrt(qd ** 2 + s.joints_velocity_smoothing ** 2) - s.joints_velocity_smoothing
     z_dot = (qd - v_abs * z) / th_h
     tau_h = -t_h * z
 
@@ -175,8 +219,11 @@ def model_functions() -> dict[str, ca.Function]:
     # Contact pad and force sensor.
     depth = tip[0] - s.contact_wall_position
     depth_rate = j_tip[0, :] @ qd
-    depth_pos = _softplus(depth, s.contact_smoothing)
-    f_contact = ca.fmax(s.contact_stiffness * depth_pos * (1.0 + s.contact_damping * depth_rate), 0)
+    push = 1.0 + s.contact_damping * depth_rate
+    if events:
+        f_contact = m[0] * m[1] * s.contact_stiffness * depth * push
+    else:
+        f_contact = ca.fmax(s.contact_stiffness * _softplus(depth, s.contact_smoothing) * push, 0)
     tau_c = -j_tip[0, :].T * f_contact
 
     # Lagrange: M q_ddot = tau - d(M q_dot)/dq q_dot + dT/dq - dV/dq.
@@ -190,19 +237,25 @@ def model_functions() -> dict[str, ca.Function]:
 
     press = ca.SX.sym("pressure")
     contr = ca.SX.sym("contraction")
-    return {
-        "ode": ca.Function("ode", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"]),
-        "outputs": ca.Function("outputs", [x, u, p], [y], ["x", "u", "p"], ["y"]),
+    xup, names = ([x, u, p, m], ["x", "u", "p", "m"]) if events else ([x, u, p], ["x", "u", "p"])
+    xp, xp_names = ([x, p, m], ["x", "p", "m"]) if events else ([x, p], ["x", "p"])
+    fns = {
+        "ode": ca.Function("ode", xup, [xdot], names, ["xdot"]),
+        "outputs": ca.Function("outputs", xup, [y], names, ["y"]),
         "energy": ca.Function("energy", [x, p], [kinetic, potential], ["x", "p"], ["T", "V"]),
         "power": ca.Function(
-            "power", [x, u, p],
+            "power", xup,
             [ca.dot(qd, tau_m), ca.dot(qd, tau_h), ca.dot(qd, tau_c), -ca.dot(qd, visc * qd)],
-            ["x", "u", "p"], ["P_muscle", "P_hysteresis", "P_contact", "P_viscous"]),
+            names, ["P_muscle", "P_hysteresis", "P_contact", "P_viscous"]),
         "muscle_force": ca.Function("muscle_force", [press, contr, p], [_muscle_force(press, contr, s)],
                                     ["pressure", "contraction", "p"], ["F"]),
-        "muscle_torque": ca.Function("muscle_torque", [x, p], [tau_m, f], ["x", "p"], ["tau_m", "F"]),
+        "muscle_torque": ca.Function("muscle_torque", xp, [tau_m, f], xp_names, ["tau_m", "F"]),
         "kinematics": ca.Function("kinematics", [q, p], [tip, j_tip, mass], ["q", "p"], ["tip", "J_tip", "M"]),
     }
+    if events:
+        z = ca.vertcat(depth, push, f_raw, qd)
+        fns["indicators"] = ca.Function("indicators", [x, u, p], [z], ["x", "u", "p"], ["z"])
+    return fns
 
 
 def step_function(ode: ca.Function, substeps: int) -> ca.Function:
