@@ -406,3 +406,35 @@ def test_generated_c_tables_compile_together_with_limits_h(tmp_path):
                    + "int probe(void) { return INT_MAX > 0; }\n")
     proc = subprocess.run([c_compiler(), "-fsyntax-only", "-Wall", str(src)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+# -- non-finite results (issue 14) --------------------------------------------------------------------
+
+@pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("H", [1.8e308, 1.7976931348623157e308])     # inf itself, and a finite step that overflows
+def test_inverse_dynamics_never_reaches_an_infinite_time(version, H):
+    with instance(built("PGK6_InverseDynamics", version)) as (fmu, md, log):
+        init(fmu, md)
+        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e300)
+        with pytest.raises(FMICallException) as err:
+            fmu.doStep(currentCommunicationPoint=1e300, communicationStepSize=H)
+        assert err.value.status == 3
+        assert "communicationStepSize = inf must be finite" in log.text() or "is not a finite time" in log.text()
+        if version == 2:
+            assert math.isfinite(fmu.getRealStatus(2))                    # lastSuccessfulTime
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_model_exchange_terminated_on_an_overflowing_state_does_not_report_an_infinite_energy(version):
+    with instance(built("PGK6_Plant", version), kind="me") as (fmu, md, log):
+        init(fmu, md)
+        fmu.enterContinuousTimeMode()
+        x = get_real(fmu, md, [v.valueReference for v in md.modelVariables if v.name.startswith(("pose_", "vel_"))
+                               and v.causality == "output"])
+        x[6:] = 1e200                                                     # finite, but T = m v^2 / 2 overflows
+        fmu.setContinuousStates((c_double * 12)(*x), 12)
+        assert fmu.dll[f"fmi{version}Terminate"](c_void_p(fmu.component)) == 1   # Warning, with the reason
+        with pytest.raises(FMICallException) as err:
+            get_real(fmu, md, vrs(md, ["energy"]))
+        assert err.value.status == 3
+        assert "energy (output) is not available" in log.text()
