@@ -52,7 +52,7 @@ SAMPLE_PERIOD_RANGE = (1e-9, 1e9)
 MAX_SAMPLES_LIMIT = 100_000_000
 """Upper bound of the tunable per-doStep sample budget ``max_samples`` of a discrete-time FMU."""
 
-MAX_EVENTS_PER_STEP = 10_000
+MAX_EVENTS_PER_STEP = 1_000
 """State events one Co-Simulation ``doStep`` handles; one more is a Discard at the last event (Zeno, chattering)."""
 
 MAX_EVENT_ITERATIONS = 100

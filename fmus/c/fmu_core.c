@@ -829,7 +829,7 @@ static Status step_events(Instance *c, int method, double *t, double dt, int *ev
         if (!crossed(c, c->ze, j)) {
             continue; /* not crossed before the earliest crossing found so far */
         }
-        for (k = 0; k < 200 && hi - lo > tol; k++) {
+        for (k = 0; k < 100 && hi - lo > tol; k++) {
             double theta = (lo * f_hi - hi * f_lo) / (f_hi - f_lo); /* regula falsi */
             if (!(theta > lo && theta < hi)) {
                 theta = 0.5 * (lo + hi);
