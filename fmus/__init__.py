@@ -39,7 +39,15 @@ invalid states (a failed validity margin), calls in the wrong state, NULL arrays
 FMU states return an error status with a log message naming the variable and the value; in Model
 Exchange Event / Continuous-Time Mode a state outside the valid domain is a Discard (the importer's
 integrator retries), and SetFMUstate is accepted after an Error (rollback). FreeInstance frees the FMU
-states the importer did not free.
+states the importer did not free. Serialized states carry a format version and a CRC-32, and a
+deserialized state is checked like an input (every variable finite and within its range).
+
+State events: an ``indicator(x, u, p) -> z`` with a Signal per indicator, and ``f``, ``g`` of the modes
+``m`` (``m_i = 1`` while ``z_i > 0`` at the last event) and an optional ``reset``; Model Exchange offers
+the indicators and the event iteration, Co-Simulation locates the crossings inside doStep. Discrete-time
+models compute ``y(k)`` inside doStep from the inputs at the step's start and hold it (no direct
+feedthrough), at most ``max_samples`` samples per doStep; ``feedback`` pairs give a ``free_run`` switch.
+:mod:`fmus.reference` is the same semantics in Python (the golden run).
 
 The 6-PGK FMUs (:mod:`fmus.models.pgk6`)::
 
@@ -47,6 +55,11 @@ The 6-PGK FMUs (:mod:`fmus.models.pgk6`)::
     paths = build_pgk6_fmus(robot=None, fmi_versions=(2, 3), out_dir=None)
     # {"PGK6_Plant_fmi2": Path, "PGK6_Plant_fmi3": Path,
     #  "PGK6_InverseDynamics_fmi2": Path, "PGK6_InverseDynamics_fmi3": Path}
+
+The PAM arm with its switches as state events (:mod:`fmus.models.pam2`)::
+
+    from fmus.models.pam2 import build_pam2_fmus
+    paths = build_pam2_fmus()        # {"PAM2_Plant_fmi2": Path, "PAM2_Plant_fmi3": Path}; events=False: smooth
 
 A trained NARX network (weights dict) as ``NARX_<name>``, delay line as FMU state (:mod:`fmus.models.narx`)::
 

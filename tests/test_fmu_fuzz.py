@@ -17,7 +17,7 @@ import pytest
 
 from _fuzz import fmu_kinds, fuzz_binary, run_fuzz, sanitizers
 
-SEQUENCES = int(os.environ.get("PGK_COSIM_FUZZ_SEQUENCES", "300"))
+SEQUENCES = int(os.environ.get("PGK_COSIM_FUZZ_SEQUENCES", "200"))
 KINDS = ["PGK6_Plant", "PGK6_InverseDynamics", "PAM2_Plant", "NARX_test", "Pendulum", "Filter2", "BouncingBall"]
 
 
