@@ -116,10 +116,10 @@ class FuzzRun:
 
 def run_fuzz(exe: Path, sequences: int, seed: int = 1, first: int = 0, timeout: int = 10,
              extra: tuple = ()) -> FuzzRun:
-    """Run ``sequences`` seeded call sequences (each in a forked child under ``alarm(timeout)``)."""
+    """Run ``sequences`` seeded call sequences, each in a forked child limited to ``timeout`` s of CPU time."""
     proc = subprocess.run([str(exe), "--seed", str(seed), "--first", str(first), "--sequences", str(sequences),
                            "--timeout", str(timeout), *extra], capture_output=True, text=True,
-                          env={**os.environ, **_ENV}, timeout=60 + sequences * (timeout + 1))
+                          env={**os.environ, **_ENV}, timeout=60 + sequences * (10 * timeout + 1))
     found = _SUMMARY.search(proc.stdout)
     if found is None:
         raise RuntimeError(f"the fuzz driver died (exit {proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}")
@@ -166,7 +166,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sequences", type=int, default=3000)
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--timeout", type=int, default=10, help="seconds per sequence before it counts as a hang")
+    parser.add_argument("--timeout", type=int, default=10, help="CPU seconds per sequence before it counts as a hang")
     args = parser.parse_args(argv)
     ok, why = sanitizers()
     print(f"sanitizers: {'ASan + UBSan' if ok else 'none (' + why + ')'}")

@@ -3,7 +3,9 @@
  *   fmu_fuzz [--seed S] [--sequences N] [--first K] [--calls L] [--timeout T] [--verbose]
  *
  * Sequence k (k = K .. K+N-1) runs in a forked child, so that a crash or a sanitizer finding fails that
- * sequence and not the run, under alarm(T) (a hang is a SIGALRM). The child instantiates FMI 2 or FMI 3,
+ * sequence and not the run. A hang is a child that uses more than T seconds of CPU (RLIMIT_CPU, SIGXCPU: a
+ * loaded machine does not make a slow sequence a hang) or sleeps past 10 T seconds of wall time (SIGALRM).
+ * The child instantiates FMI 2 or FMI 3,
  * Co-Simulation or Model Exchange (the model's value references, ranges and token come from its generated
  * model_config.h), makes up to L random calls with random, often invalid, arguments - values out of range,
  * NaN, inf, huge steps, wrong states, wrong sizes, NULL arrays, stale and foreign FMU states, corrupted
@@ -29,6 +31,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -793,7 +796,10 @@ static void self_test(const char *fault)
 {
     volatile char *p;
     if (strcmp(fault, "crash") == 0) raise(SIGSEGV);
-    if (strcmp(fault, "hang") == 0) for (;;) pause();
+    if (strcmp(fault, "hang") == 0) {
+        volatile unsigned long spin = 0;
+        for (;;) spin++; /* busy: the CPU limit ends it */
+    }
     if (strcmp(fault, "violation") == 0) violation("self-test");
     if (strcmp(fault, "overflow") == 0) {
         p = malloc(4);
@@ -878,7 +884,11 @@ int main(int argc, char **argv)
             return 2;
         }
         if (pid == 0) {
-            alarm((unsigned)timeout);
+            struct rlimit cpu;
+            cpu.rlim_cur = (rlim_t)timeout;
+            cpu.rlim_max = (rlim_t)timeout + 1;
+            setrlimit(RLIMIT_CPU, &cpu);
+            alarm((unsigned)(10 * timeout));
             if (fault != NULL && k == first) self_test(fault);
             sequence(seed, k, max_calls);
             printf("STATS calls=%ld ok=%ld warning=%ld discard=%ld error=%ld steps=%ld\n", calls, by_status[0],
@@ -891,9 +901,10 @@ int main(int argc, char **argv)
         }
         if (WIFEXITED(status) && WEXITSTATUS(status) == 0) {
             ok++;
-        } else if (WIFSIGNALED(status) && WTERMSIG(status) == SIGALRM) {
+        } else if (WIFSIGNALED(status) && (WTERMSIG(status) == SIGXCPU || WTERMSIG(status) == SIGALRM)) {
             hangs++;
-            printf("FAIL seq=%ld hang (past %d s)\n", k, timeout);
+            printf("FAIL seq=%ld hang (past %d s of %s)\n", k, WTERMSIG(status) == SIGXCPU ? timeout : 10 * timeout,
+                   WTERMSIG(status) == SIGXCPU ? "CPU time" : "wall time");
         } else if (WIFEXITED(status) && WEXITSTATUS(status) == EXIT_VIOLATION) {
             violations++;
             printf("FAIL seq=%ld violation\n", k);
