@@ -19,7 +19,8 @@ GENERATION_TOOL = "pgk-cosim fmus"
 
 LOG_CATEGORIES = (
     ("logStatusError", "errors: bad input, out-of-range parameters, calls in the wrong state, invalid states"),
-    ("logStatusDiscard", "doStep discarded: the DOPRI5 solver could not meet its tolerance"),
+    ("logStatusDiscard", "doStep discarded: the DOPRI5 solver could not meet its tolerance, or a step exceeded "
+                         "its sample or event budget"),
     ("logStatusWarning", "warnings"),
     ("logCalls", "trace of the FMI calls"),
 )
@@ -70,7 +71,7 @@ def model_description_tree(model: FmuModel, fmi_version: int, token: str,
     if fmi_version == 2:
         root = _element(None, "fmiModelDescription", fmiVersion="2.0", modelName=model.name, guid=token,
                         description=model.description, generationTool=GENERATION_TOOL,
-                        variableNamingConvention="flat", numberOfEventIndicators="0")
+                        variableNamingConvention="flat", numberOfEventIndicators=str(model.n_events))
         interfaces = [_element(root, "ModelExchange", modelIdentifier=ident, **caps)] if model.has_model_exchange \
             else []
         interfaces.append(_element(root, "CoSimulation", modelIdentifier=ident,
@@ -84,7 +85,9 @@ def model_description_tree(model: FmuModel, fmi_version: int, token: str,
                         instantiationToken=token, description=model.description, generationTool=GENERATION_TOOL,
                         variableNamingConvention="flat")
         if model.has_model_exchange:
-            _element(root, "ModelExchange", modelIdentifier=ident, **caps)
+            # CompletedIntegratorStep reports Discards of invalid states and events an importer's root finder
+            # missed; FMI 3 importers call it only when asked to (FMI 2 always does)
+            _element(root, "ModelExchange", modelIdentifier=ident, needsCompletedIntegratorStep="true", **caps)
         _element(root, "CoSimulation", modelIdentifier=ident, canHandleVariableCommunicationStepSize="true",
                  mightReturnEarlyFromDoStep="false", **caps)
     if table.units:
@@ -129,7 +132,7 @@ def model_description_tree(model: FmuModel, fmi_version: int, token: str,
                                                       "dependencies": " ".join(str(index[d]) for d in deps)})
     else:
         for tag, items in (("Output", structure.outputs), ("ContinuousStateDerivative", structure.derivatives),
-                           ("InitialUnknown", structure.initial_unknowns)):
+                           ("InitialUnknown", structure.initial_unknowns), ("EventIndicator", structure.event_indicators)):
             for vr, deps in items.items():
                 ET.SubElement(model_structure, tag, {"valueReference": str(vr),
                                                      "dependencies": " ".join(map(str, deps))})

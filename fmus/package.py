@@ -15,10 +15,11 @@ sources compile on their own with any C99 compiler and the FMI headers of the im
 ``binaries/`` folder deleted, ``fmpy compile`` or :func:`fmpy.build.build_platform_binary`,
 OpenModelica and Dymola rebuild it from :data:`SOURCE_UNITS`).
 
-The golden run is the *Python/CasADi* model, not the FMU: scipy ``solve_ivp`` (DOP853, rtol 1e-11,
-atol 1e-12) over the model's ``default_experiment`` with inputs and parameters at their start
-values (discrete models iterated at their sample instants), so that an FMU run compared with it
-checks the generated C and the glue against the symbolic model.
+The golden run is the *Python/CasADi* model, not the FMU (:func:`fmus.reference.simulate`: scipy
+``solve_ivp``, DOP853, rtol 1e-11, atol 1e-12, with its event search for state events) over the
+model's ``default_experiment`` with inputs and parameters at their start values (discrete models
+iterated at their sample instants), so that an FMU run compared with it checks the generated C and
+the glue against the symbolic model.
 """
 
 from __future__ import annotations
@@ -64,45 +65,20 @@ def golden_run(model: FmuModel) -> tuple[list[str], np.ndarray]:
     """Reference run of the CasADi model: inputs/parameters at start values, default experiment grid.
 
     Returns the column names (``time`` then the outputs in value-reference order) and the rows.
-    Continuous models are integrated by scipy ``solve_ivp`` (DOP853, rtol 1e-11, atol 1e-12),
-    discrete ones iterated at their sample instants.
+    The run is :func:`fmus.reference.simulate`: continuous models through scipy ``solve_ivp``
+    (DOP853, rtol 1e-11, atol 1e-12, state events located by its event search), discrete ones
+    sample by sample.
     """
-    from scipy.integrate import solve_ivp
+    from fmus.reference import simulate
 
     table = model.variable_table()
-    t0, t1, h = model.default_experiment
-    n = int(round((t1 - t0) / h))
-    t = t0 + h * np.arange(n + 1)
-    x0 = np.array([s.start for s in model.states], dtype=float)
-    u = np.array([s.start for s in model.inputs], dtype=float)
-    p = np.array([s.start for s in model.parameters], dtype=float)
-    nx = x0.size
-    if nx == 0:
-        xs = np.zeros((t.size, 0))
-    elif model.is_discrete:
-        xs = np.empty((t.size, nx))
-        x = x0.copy()
-        k_done = 0
-        for i, ti in enumerate(t):
-            k_end = int(np.floor((ti - t0) / model.sample_period + 1e-9))
-            while k_done < k_end:
-                x = np.asarray(model.f(x, u, p), dtype=float).ravel()
-                k_done += 1
-            xs[i] = x
-    else:
-        sol = solve_ivp(lambda _t, x: np.asarray(model.f(x, u, p), dtype=float).ravel(), (t0, t[-1]), x0,
-                        method="DOP853", t_eval=t, rtol=1e-11, atol=1e-12)
-        if not sol.success:
-            raise RuntimeError(f"{model.name}: golden run failed: {sol.message}")
-        xs = sol.y.T
-    out_vars = [v for v in table if v.causality == "output"]
-    g_rows = np.array([np.asarray(model.g(x, u, p), dtype=float).ravel() for x in xs]) if t.size else None
+    t, xs, ys = simulate(model)
     cols, data = ["time"], [t]
     x_names = [s.name for s in model.states]
     y_names = [s.name for s in model.outputs]
-    for v in out_vars:
+    for v in (v for v in table if v.causality == "output"):
         cols.append(v.name)
-        data.append(xs[:, x_names.index(v.name)] if v.kind == "state" else g_rows[:, y_names.index(v.name)])
+        data.append(xs[:, x_names.index(v.name)] if v.kind == "state" else ys[:, y_names.index(v.name)])
     return cols, np.column_stack(data)
 
 
@@ -119,24 +95,24 @@ def reference_csv(model: FmuModel) -> str:
 
 def documentation_html(model: FmuModel, fmi_version: int, platforms: tuple[str, ...] = ("linux",),
                        isa: tuple[str, ...] = ()) -> str:
-    """``documentation/index.html``: what the FMU is, its doStep solvers, its binaries and sources, its variables."""
+    """``documentation/index.html``: what the FMU is, what doStep (and Model Exchange) compute, its binaries and
+    sources, its variables."""
     table = model.variable_table()
     esc = html.escape
     rows = "\n".join(
         f"<tr><td>{esc(v.name)}</td><td>{v.value_reference}</td><td>{v.causality}</td><td>{v.variability}</td>"
         f"<td>{esc(v.unit or '')}</td><td>{'' if v.start is None else v.start}</td><td>{esc(v.description)}</td></tr>"
         for v in table)
-    solver = (" doStep solver: parameter <code>solver</code> (1 = RK4 with <code>n_substeps</code>, 2 = "
-              "Dormand-Prince 5(4) with <code>rel_tol</code>, <code>abs_tol</code>, <code>max_steps</code>; "
-              "Discard when the tolerance cannot be met)." if model.has_solver else "")
+    kinds = "CS + ME" if model.has_model_exchange else "CS"
+    semantics = "".join(f"<p>{esc(text)}</p>" for text in model.semantics())
     folders = ", ".join(f"<code>binaries/{PLATFORMS[p][fmi_version]}</code>" for p in platforms)
     listing = ("the <code>SourceFiles</code> of <code>modelDescription.xml</code>" if fmi_version == 2
                else "<code>sources/buildDescription.xml</code>")
     units = ", ".join(f"<code>{u}</code>" for u in SOURCE_UNITS[fmi_version])
     return (f"<html><head><title>{model.name}</title></head><body><h1>{model.name} (FMI {fmi_version}.0, "
-            f"{'CS + ME' if model.has_model_exchange else 'CS'})</h1><p>{esc(model.description)}</p>"
-            f"<p>Generated by pgk-cosim from a CasADi model.{solver} <code>reference.csv</code> holds a golden run "
-            f"of the CasADi model.</p>"
+            f"{kinds})</h1><p>{esc(model.description)}</p>"
+            f"<p>Generated by pgk-cosim from a CasADi model. <code>reference.csv</code> holds a golden run "
+            f"of the CasADi model.</p>{semantics}"
             f"<p>Binaries: {folders}, compiled for the baseline instruction set "
             f"<code>{esc(' '.join(isa) or 'of the compiler')}</code>. For another platform, rebuild the binary from "
             f"<code>sources/</code>: the translation units are {units} (listed in {listing}); they need a C99 "
