@@ -55,12 +55,14 @@ def sanitizers() -> tuple[bool, str]:
 def fuzz_binary(fmu: Path, sanitize: bool | None = None) -> Path:
     """The fuzz driver linked with the sources shipped in ``fmu`` (cached by content; sanitized when possible)."""
     from fmus.build import fmi_headers_dir
-    from fmus.codegen import c_compiler, cache_dir, content_hash, file_lock
+    from filelock import FileLock
+
+    from fmus.codegen import c_compiler, cache_dir, content_hash
 
     sanitize = sanitizers()[0] if sanitize is None else sanitize
     with zipfile.ZipFile(fmu) as zf:
         sources = {n[len("sources/"):]: zf.read(n).decode() for n in zf.namelist()
-                   if n.startswith("sources/") and not n.endswith("/")}
+                   if n.startswith("sources/") and n.endswith((".c", ".h"))}
     missing = [u for u in _UNITS if u not in sources]
     if missing:
         raise RuntimeError(f"{fmu.name} ships no {missing} in sources/: the fuzzer cannot be linked with it")
@@ -71,7 +73,8 @@ def fuzz_binary(fmu: Path, sanitize: bool | None = None) -> Path:
     exe = folder / "fmu_fuzz"
     if exe.is_file():
         return exe
-    with file_lock(folder):
+    folder.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(folder) + ".lock"):
         if not exe.is_file():
             src = folder / "src"
             src.mkdir(exist_ok=True)

@@ -28,7 +28,8 @@ def _kinds():
 
 def _sources(path):
     with zipfile.ZipFile(path) as zf:
-        return {n: zf.read(n) for n in zf.namelist() if n.startswith("sources/")}
+        # the C of the model and the glue (FMI 3 also ships sources/buildDescription.xml, a listing of it)
+        return {n: zf.read(n) for n in zf.namelist() if n.startswith("sources/") and n.endswith((".c", ".h"))}
 
 
 def test_the_fuzz_build_has_the_sanitizers():
