@@ -462,6 +462,11 @@ class _FMUBase(Block):
         self._out_channels = self._channels("out", fn, setter=False)
 
     def _channels(self, key, fn, setter):
+        return [_Channel(self.calls, vt, members, buf, positions, self._c, fn, setter)
+                for vt, buf, members, positions in self._channel_groups(key)]
+
+    def _channel_groups(self, key):
+        """``(value type, buffer, variables, positions)`` per setter (getter) of the ports that are not Real."""
         groups: dict[str, tuple] = {}
         slices = self.in_slices if key == "in" else self.out_slices
         for port, members in self._io_vars[key]:
@@ -473,8 +478,7 @@ class _FMUBase(Block):
             entry = groups.setdefault((vt.set, port.is_object), (vt, buf, [], []))
             entry[2].extend(members)
             entry[3].extend(range(slices[port.name].start, slices[port.name].stop))
-        return [_Channel(self.calls, vt, members, buf, positions, self._c, fn, setter)
-                for vt, buf, members, positions in groups.values()]
+        return list(groups.values())
 
     def _set_inputs(self):
         if self._n_real_in:
@@ -648,6 +652,9 @@ class FMUBlock(_FMUBase):
         self.event_mode, self.early_return = bool(event_mode), bool(early_return)
         self.intermediate_update = intermediate_update
         self._state = ctypes.c_void_p()
+        self._n = None  # the native struct (cosim_fmu), made at setup
+        self._may_roll_back = False
+        self._obj_in = self._obj_out = ()
         self.terminated_at: float | None = None
         self.terminate_reason = ""
         #: FMI 3 events handled in event mode, and early returns, in the last run
@@ -670,13 +677,6 @@ class FMUBlock(_FMUBase):
         self._instantiate(fmu, **options)
         self._state = ctypes.c_void_p()
         self._bind_io()
-        self._do = fn[self.calls.name("DoStep")]
-        # FMI 3's doStep also reports eventHandlingNeeded, terminateSimulation, earlyReturn and
-        # lastSuccessfulTime through pointers, bound once here
-        self._flags = [ctypes.c_bool() for _ in range(self.calls.step_flags)]
-        self._last = ctypes.c_double()
-        self._step_out = tuple(ctypes.byref(f) for f in self._flags) + \
-            ((ctypes.byref(self._last),) if self._flags else ())
         self._configure()
         self._set_parameters()
         self.calls.enter_initialization(fn, self._check, self._c, t0)
@@ -691,6 +691,125 @@ class FMUBlock(_FMUBase):
                                    "the FMU asked to terminate during initialisation")
             self._check("fmi3EnterStepMode", fn["fmi3EnterStepMode"](self._c))
         self._get_outputs()
+
+    # -- the native step: set inputs, doStep, get outputs in one call ----------------------------------
+    @property
+    def may_roll_back(self) -> bool:
+        return self._may_roll_back
+
+    @may_roll_back.setter
+    def may_roll_back(self, value: bool) -> None:
+        # the native struct carries FMI's noSetFMUStatePriorToCurrentPoint, so it follows the flag
+        self._may_roll_back = bool(value)
+        if self._n is not None:
+            self._n.no_prior = not self._may_roll_back
+
+    def _bind_io(self):
+        """Bind the per-step calls once: every numeric port in one native struct (``cosim_fmu`` of
+        :mod:`cosim.runtime.native`), the String, Binary and 64-bit integer ports in Python channels."""
+        from cosim.runtime import native
+
+        ffi, lib = native.library()
+        fn, calls = self._fmu._functions, self.calls
+        real = calls.types["Real" if calls.version == 2 else "Float64"]
+        keep, names = [], []
+        codes = _ctype_codes(lib)
+
+        def address(name):
+            return ffi.cast("void *", ctypes.cast(fn[name], ctypes.c_void_p).value)
+
+        def channels(key, buffer):
+            rows, python = [], []
+            n_real = self._n_real[key]
+            if n_real:
+                vars_ = self._real_vars[key]
+                vr = np.array([v.valueReference for v, _ in vars_], dtype=np.uint32)
+                keep.append(vr)
+                rows.append(dict(ctype=codes[real.ctype, real.kind], call=address(real.set if key == "in" else real.get),
+                                 vr=native.pointer(vr, ctype="unsigned int *"), n_vr=len(vars_), n=n_real,
+                                 pos=ffi.NULL, values=native.pointer(buffer)))
+                names.append(real.set if key == "in" else real.get)
+            for vt, buf, members, positions in self._channel_groups(key):
+                if buf is not buffer:  # an object-valued port: a Python channel
+                    python.append(_Channel(calls, vt, members, buf, positions, self._c, fn, key == "in"))
+                    continue
+                vr = np.array([v.valueReference for v, _ in members], dtype=np.uint32)
+                pos = np.array(positions, dtype=np.int_)
+                values = np.zeros(max(len(positions), 1), dtype=np.dtype(vt.ctype))
+                keep.extend((vr, pos, values))
+                name = vt.set if key == "in" else vt.get
+                rows.append(dict(ctype=codes[vt.ctype, vt.kind], call=address(name),
+                                 vr=native.pointer(vr, ctype="unsigned int *"), n_vr=len(members), n=len(positions),
+                                 pos=native.pointer(pos, ctype="long *"), values=ffi.cast("void *", values.ctypes.data)))
+                names.append(name)
+            table = ffi.new("cosim_channel[]", max(len(rows), 1))
+            for i, row in enumerate(rows):
+                for attr, value in row.items():
+                    setattr(table[i], attr, value)
+            keep.append(table)
+            return table, len(rows), python
+
+        ins, n_in, self._obj_in = channels("in", self.u)
+        outs, n_out, self._obj_out = channels("out", self.y)
+        self._n = ffi.new("cosim_fmu *", {
+            "version": calls.version, "instance": ffi.cast("void *", self._c), "do_step": address(calls.name("DoStep")),
+            "no_prior": not self.may_roll_back, "u": native.pointer(self.u), "y": native.pointer(self.y),
+            "n_in": n_in, "n_out": n_out, "in": ins, "out": outs})
+        self._native_keep, self._native_names = keep, names
+        self._nset, self._nget, self._neval = lib.cosim_fmu_set, lib.cosim_fmu_get, lib.cosim_fmu_evaluate
+        self._nstep, self._ndo = lib.cosim_fmu_step, lib.cosim_fmu_do_step
+        self._codes = (lib.COSIM_FMU_CALL_FAILED, lib.COSIM_FMU_STEP_UNUSUAL)
+
+    def _native_failed(self):
+        """Raise the FMUCallError of the setter or getter that failed in the native struct."""
+        self._check(self._native_names[self._n.failed], self._n.failed_status)
+        raise RuntimeError(f"block {self.name!r}: the native FMU call reported a failure it did not record")
+
+    def _set_inputs(self):
+        if self._nset(self._n):
+            self._native_failed()
+        for ch in self._obj_in:
+            st = ch.put()
+            if st > 1:
+                self._check(ch.name, st)
+
+    def _get_outputs(self):
+        if self._nget(self._n):
+            self._native_failed()
+        for ch in self._obj_out:
+            st = ch.take()
+            if st > 1:
+                self._check(ch.name, st)
+
+    def evaluate(self, t):
+        for ch in self._obj_in:
+            st = ch.put()
+            if st > 1:
+                self._check(ch.name, st)
+        if self._neval(self._n, t):
+            self._native_failed()
+        for ch in self._obj_out:
+            st = ch.take()
+            if st > 1:
+                self._check(ch.name, st)
+
+    def native_kernel(self):
+        """The native ``cosim_fmu`` struct and its entry points, for the compiled run loop; None for an FMU with
+        String, Binary or 64-bit integer ports (those go through Python channels)."""
+        if self._n is None or self._obj_in or self._obj_out:
+            return None
+        from cosim.runtime.native import NativeKernel, library
+
+        _, lib = library()
+        return NativeKernel(self._n, evaluate=lib.cosim_fmu_evaluate, step=lib.cosim_fmu_step,
+                            finish=self._native_finish, keep=(self._native_keep,))
+
+    def _native_finish(self, phase, code, t, h):
+        if code == self._codes[0]:
+            self._native_failed()
+        if phase == "step" and code == self._codes[1]:
+            return self._unusual_step(t, h, self._n.step_status)
+        raise RuntimeError(f"block {self.name!r}: unexpected native code {code} in {phase} at t = {t:.6g} s")
 
     def _on_intermediate_update(self, env, time, set_requested, get_allowed, step_finished, can_return_early,
                                 early_return_requested, early_return_time):
@@ -715,17 +834,26 @@ class FMUBlock(_FMUBase):
                            f"the discrete states did not settle after 1000 event iterations at t = {t:.6g} s")
 
     def step(self, t, h):
-        self._set_inputs()
-        st = self._do(self._c, t, h, not self.may_roll_back, *self._step_out)
-        flags = self._flags
-        if st > 1 or (flags and (flags[0].value or flags[1].value or flags[2].value)):
-            return self._unusual_step(t, h, st)
-        self._get_outputs()
-        return _STATUS[st]
+        if self._obj_in:
+            for ch in self._obj_in:
+                st = ch.put()
+                if st > 1:
+                    self._check(ch.name, st)
+        code = self._nstep(self._n, t, h)
+        if code > 1:
+            if code == self._codes[0]:
+                self._native_failed()
+            return self._unusual_step(t, h, self._n.step_status)
+        if self._obj_out:
+            for ch in self._obj_out:
+                st = ch.take()
+                if st > 1:
+                    self._check(ch.name, st)
+        return _STATUS[code]
 
     def _unusual_step(self, t, h, st):
         """A doStep that did not just succeed: FMI 3 flags, a terminate request, Discard, Error, Fatal."""
-        if self._flags and st <= 1:
+        if self.fmi_version == 3 and st <= 1:
             st = self._after_fmi3_step(t, h, st)
         elif st == Status.DISCARD and self.fmi_version == 2 and self._fmi2_terminated():
             self._get_outputs()  # the values at the last successful time
@@ -740,13 +868,14 @@ class FMUBlock(_FMUBase):
     def _after_fmi3_step(self, t, h, st) -> int:
         """FMI 3 doStep flags: events in event mode, early returns completed, terminate requests."""
         fn = self._fmu._functions
+        n = self._n
         end = t + h
         while True:
-            event, terminate, early = (bool(f.value) for f in self._flags)
+            event, terminate, early = bool(n.event), bool(n.terminate), bool(n.early)
             if terminate:
-                self.terminated_at, self.terminate_reason = float(self._last.value), "terminateSimulation"
+                self.terminated_at, self.terminate_reason = float(n.last), "terminateSimulation"
                 return Status.TERMINATED
-            t_now = float(self._last.value) if early else end
+            t_now = float(n.last) if early else end
             if event and self.event_mode:
                 self.events += 1
                 self._check("fmi3EnterEventMode", fn["fmi3EnterEventMode"](self._c))
@@ -758,7 +887,7 @@ class FMUBlock(_FMUBase):
                 return st
             # an early return: go on from where the FMU stopped to the end of this block step
             self.early_returns += 1
-            st = self._do(self._c, t_now, end - t_now, not self.may_roll_back, *self._step_out)
+            st = self._ndo(n, t_now, end - t_now)
             if st > 1:
                 return st
 
@@ -795,4 +924,16 @@ class FMUBlock(_FMUBase):
             except Exception:
                 pass
         self._state = ctypes.c_void_p()
+        self._n = None  # the instance goes: nothing may call into it through the native struct
+        self._obj_in = self._obj_out = ()
         super().close()
+
+
+def _ctype_codes(lib) -> dict:
+    """The native value type (``COSIM_F64`` ... of ``native.h``) of each (ctypes type, kind) of the call tables."""
+    return {(ctypes.c_double, "float"): lib.COSIM_F64, (ctypes.c_float, "float"): lib.COSIM_F32,
+            (ctypes.c_int8, "int"): lib.COSIM_I8, (ctypes.c_uint8, "int"): lib.COSIM_U8,
+            (ctypes.c_int16, "int"): lib.COSIM_I16, (ctypes.c_uint16, "int"): lib.COSIM_U16,
+            (ctypes.c_int32, "int"): lib.COSIM_I32, (ctypes.c_uint32, "int"): lib.COSIM_U32,
+            (ctypes.c_int64, "int"): lib.COSIM_I64, (ctypes.c_int, "bool"): lib.COSIM_BOOL_INT,
+            (ctypes.c_bool, "bool"): lib.COSIM_BOOL}
