@@ -195,6 +195,12 @@ class PDBlock(Block):
     def step(self, t, h):
         return Status.OK
 
+    def native_kernel(self):
+        """The same law in C (:func:`cosim.runtime.native.feedback_kernel`), for the compiled run loop."""
+        from cosim.runtime.native import feedback_kernel
+
+        return feedback_kernel(self._K, self._ref, self._meas, self._ff, self.y)
+
 
 def pd_block(name: str, gains: PDGains, *, feedforward: bool = True, rate: int = 1) -> PDBlock:
     """The PD law as a block.

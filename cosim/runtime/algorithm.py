@@ -52,7 +52,10 @@ import numpy as np
 from cosim.runtime.blocks import Status
 from cosim.runtime.results import Results
 
-__all__ = ["Plan", "plan", "resolve", "step", "run"]
+__all__ = ["Plan", "plan", "resolve", "step", "run", "native_obstacle", "ENGINES"]
+
+#: How a run executes its plan: in the compiled loop when it can ("auto"), always ("compiled"), or in Python.
+ENGINES = ("auto", "compiled", "python")
 
 
 @dataclass
@@ -271,17 +274,7 @@ def step(p: Plan, t0: float, k: int, h: float, opts: _Options, pending: dict) ->
                 st = b.step(t, hb)
                 timers[b.name] += _time.perf_counter() - c0
             if st:
-                if st == Status.WARNING:
-                    warnings += 1
-                elif st == Status.DISCARD and save:
-                    if _retry(b, t, hb, opts.discard_retries) == Status.TERMINATED:
-                        _note_termination(b, opts)
-                elif st == Status.TERMINATED:
-                    _note_termination(b, opts)
-                else:
-                    why = ("it cannot roll back" if not b.can_rollback else "discard_retries=0") \
-                        if st == Status.DISCARD else ""
-                    raise _BlockStatus(b.name, t, Status(st).name if st in range(5) else str(st), why)
+                warnings += _after_step(b, st, t, hb, save, opts)
         except (_BlockStatus, _BlockFailed):
             raise
         except Exception as exc:
@@ -291,6 +284,21 @@ def step(p: Plan, t0: float, k: int, h: float, opts: _Options, pending: dict) ->
             pending[b.name] = b.y.copy()
             b.y[:] = hold
     return warnings
+
+
+def _after_step(b, st, t, hb, save, opts: _Options) -> int:
+    """What a step status other than OK means for the run; 1 for a WARNING (counted), else 0 or an error."""
+    if st == Status.WARNING:
+        return 1
+    if st == Status.DISCARD and save:
+        if _retry(b, t, hb, opts.discard_retries) == Status.TERMINATED:
+            _note_termination(b, opts)
+    elif st == Status.TERMINATED:
+        _note_termination(b, opts)
+    else:
+        why = ("it cannot roll back" if not b.can_rollback else "discard_retries=0") if st == Status.DISCARD else ""
+        raise _BlockStatus(b.name, t, Status(st).name if st in range(5) else str(st), why)
+    return 0
 
 
 def _note_termination(b, opts: _Options) -> None:
@@ -363,15 +371,232 @@ def _retry(b, t, hb, retries):
                                              f"(sub-step {hb / 2 ** retries:.3g} s)")
 
 
+# -- the compiled loop ---------------------------------------------------------------------------------
+def native_obstacle(p: Plan) -> str | None:
+    """Why the plan ``p`` cannot run in the compiled loop, or None when it can.
+
+    The compiled loop runs the plan's copies, recordings and block calls as native operations
+    (``cosim_run`` of :mod:`cosim.runtime.native`); it leaves to Python what it does not do:
+    iterated groups (algebraic loops, self-fed blocks), Discard retries (rollback) and signals a
+    double cannot hold (String, Binary, 64-bit integers).
+    """
+    if any(ft is None for _, _, ft, _ in p.resolve):
+        return "an algebraic loop or a block feeding its own feedthrough input is iterated"
+    if any(save for *_, save in p.steps):
+        return "blocks are saved before their steps for Discard retries"
+    if any(obj for *_, obj in p.record):
+        return "String, Binary or 64-bit integer signals are recorded"
+    copies = [c for _, pl, _, _ in p.resolve for c in pl] + [c for _, pl, _ in p.late for c in pl] + \
+             [c for _, rf, _, _ in p.steps for c in rf]
+    buffers = [d for d, _, s_, _ in copies] + [s_ for d, _, s_, _ in copies] + [buf for buf, *_ in p.record]
+    if any(not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1 and a.flags.c_contiguous)
+           for a in buffers):
+        return "some signal buffers are not flat float64 arrays (String, Binary or 64-bit integer ports)"
+    return None
+
+
+class _NativeLoop:
+    """The plan of a run as native operations (``cosim_op``), executed by ``cosim_run`` macro step after macro step.
+
+    A block with a :class:`~cosim.runtime.native.NativeKernel` is called in C; any other block
+    through a cffi callback of its Python methods. Whatever a kernel hands back (a code >= 2: an
+    FMU's Discard, event or terminate request, a failure, an exception of a Python block) is
+    finished here exactly as :func:`resolve` and :func:`step` would, and the loop goes on.
+    """
+
+    def __init__(self, p: Plan, blocks, data: np.ndarray, t0: float, h: float, profile: bool):
+        from cosim.runtime import native
+
+        ffi, lib = native.library()
+        self._lib, self.t0, self.h = lib, t0, h
+        self.blocks = list(blocks)
+        index = {id(b): i for i, b in enumerate(self.blocks)}
+        self.kernels = [b.native_kernel() for b in self.blocks]
+        n = len(self.blocks)
+        self._pending = [np.zeros(b.n_y) if b.rate != 1 else None for b in self.blocks]
+        self._hold = [np.zeros(b.n_y) if b.rate != 1 else None for b in self.blocks]
+        ops, self.info = [], []  # info per op: (kind, block, rate) for what Python finishes
+
+        def add(kind, b, rate, **fields):
+            ops.append(dict(kind=kind, rate=rate, block=index[id(b)], **fields))
+            self.info.append((kind, b, rate))
+
+        def copies(items, b, rate):
+            for d, ds, s_, ss in items:
+                add(lib.COSIM_OP_COPY, b, rate, n=ds.stop - ds.start, dst=native.pointer(d, ds.start),
+                    src=native.pointer(s_, ss.start))
+
+        def call(kind, b, rate):
+            kern = self.kernels[index[id(b)]]
+            fn = None if kern is None else (kern.evaluate if kind == lib.COSIM_OP_EVALUATE else kern.step)
+            slot = "evaluate" if kind == lib.COSIM_OP_EVALUATE else "step"
+            add(kind, b, rate, **({slot: fn, "ctx": kern.ctx} if fn is not None else {}))
+
+        for b, pl, ft, rate in p.resolve:
+            if rate != 1:
+                i = index[id(b)]
+                add(lib.COSIM_OP_LOAD_PENDING, b, rate, n=b.n_y, dst=native.pointer(b.y),
+                    src=native.pointer(self._pending[i]))
+            copies(pl, b, rate)
+            if ft:
+                call(lib.COSIM_OP_EVALUATE, b, rate)
+        for b, pl, rate in p.late:
+            copies(pl, b, rate)
+        for buf, sl_src, sl_dst, _ in p.record:
+            ops.append(dict(kind=lib.COSIM_OP_RECORD, rate=1, block=0, n=sl_src.stop - sl_src.start,
+                            src=native.pointer(buf, sl_src.start), offset=sl_dst.start))
+            self.info.append((lib.COSIM_OP_RECORD, None, 1))
+        self.step_begin = len(ops)
+        for b, rf, rate, _ in p.steps:
+            copies(rf, b, rate)
+            i = index[id(b)]
+            if rate != 1:
+                add(lib.COSIM_OP_HOLD, b, rate, n=b.n_y, dst=native.pointer(self._hold[i]), src=native.pointer(b.y))
+            call(lib.COSIM_OP_STEP, b, rate)
+            if rate != 1:
+                add(lib.COSIM_OP_STORE_PENDING, b, rate, n=b.n_y, dst=native.pointer(b.y),
+                    src=native.pointer(self._hold[i]), aux=native.pointer(self._pending[i]))
+        self._ops = ffi.new("cosim_op[]", max(len(ops), 1))
+        for i, fields in enumerate(ops):
+            for key, value in fields.items():
+                setattr(self._ops[i], key, value)
+        self.timers = np.zeros(n) if profile else None
+        self._flags = ffi.new("char[]", max(n, 1))
+        self._callback = ffi.callback("cosim_callback_fn", self._python_block)
+        self.plan = ffi.new("cosim_plan *", {
+            "ops": self._ops, "n_ops": len(ops), "t0": t0, "h": h, "data": native.pointer(data),
+            "width": data.shape[1], "k": 0, "op": 0, "timers": native.pointer(self.timers) if profile else ffi.NULL,
+            "pending": self._flags, "callback": self._callback})
+        self._evaluate = [b.evaluate for b in self.blocks]
+        self._step = [b.step for b in self.blocks]
+        self._raised = None
+        self._status = 0
+        self.warnings = 0
+        self._keep = (data, ops)
+
+    @property
+    def k(self) -> int:
+        return int(self.plan.k)
+
+    @property
+    def phase(self) -> str:
+        return "step" if self.plan.op >= self.step_begin else "resolve"
+
+    def _python_block(self, i, phase, t, h):
+        """The cffi callback that runs a block without a kernel: 0, 1 (Warning) or 2 (look at what it left)."""
+        try:
+            if phase == 0:
+                self._evaluate[i](t)
+                return 0
+            st = self._step[i](t, h)
+            if st == 0 or st == 1:
+                return int(st)
+            self._status = st
+        except BaseException as exc:  # nothing may cross the C frames: finished by _finish
+            self._raised = exc
+        return 2
+
+    def advance(self, k_stop: int, op_stop: int, opts: _Options) -> None:
+        """Run up to (not including) op ``op_stop`` of macro step ``k_stop``, finishing what the kernels hand back.
+
+        A block that asks to end the run brings the stop forward to the end of its macro step.
+        """
+        plan = self.plan
+        plan.k_stop, plan.op_stop = k_stop, op_stop
+        run = self._lib.cosim_run
+        while True:
+            code = run(plan)
+            if not code:
+                return
+            self._finish(code, opts)
+            plan.op += 1
+            if opts.terminated and (plan.k_stop, plan.op_stop) > (plan.k + 1, 0):
+                plan.k_stop, plan.op_stop = plan.k + 1, 0
+
+    def _finish(self, code: int, opts: _Options) -> None:
+        plan = self.plan
+        kind, b, rate = self.info[plan.op]
+        k = int(plan.k)
+        t = self.t0 + k * self.h
+        i = self.blocks.index(b)
+        kern = self.kernels[i]
+        python = kern is None or (kern.evaluate if kind == self._lib.COSIM_OP_EVALUATE else kern.step) is None
+        c0 = _time.perf_counter()
+        if kind == self._lib.COSIM_OP_EVALUATE:
+            try:
+                self._python_result() if python else kern.finish("evaluate", code, t, 0.0)
+            except Exception as exc:
+                raise _BlockFailed(b, "resolve", exc) from exc
+        else:
+            hb = (self.t0 + (k + rate) * self.h) - t
+            try:
+                st = self._python_result() if python else kern.finish("step", code, t, hb)
+                if st:
+                    self.warnings += _after_step(b, st, t, hb, False, opts)
+            except (_BlockStatus, _BlockFailed):
+                raise
+            except Exception as exc:
+                raise _BlockFailed(b, "step", exc) from exc
+        if self.timers is not None:
+            self.timers[i] += _time.perf_counter() - c0
+
+    def _python_result(self):
+        """What the callback left: the exception of a Python block, raised, or the status of its step."""
+        exc, st = self._raised, self._status
+        self._raised, self._status = None, 0
+        if exc is not None:
+            raise exc
+        return st
+
+    def pending_outputs(self, pending: dict) -> None:
+        """Hand the slow blocks' waiting outputs to the Python loop's ``pending`` (a run that ends early)."""
+        for i, b in enumerate(self.blocks):
+            if self._pending[i] is not None and self._flags[i] != b"\x00":
+                pending[b.name] = self._pending[i].copy()
+                self._flags[i] = b"\x00"
+
+    def collect(self, opts: _Options) -> int:
+        """Add the kernels' wall time to ``opts.timers``; return the WARNING statuses counted so far."""
+        if self.timers is not None and opts.timers is not None:
+            for b, sec in zip(self.blocks, self.timers):
+                opts.timers[b.name] += float(sec)
+            self.timers[:] = 0.0
+        return int(self.plan.warnings) + self.warnings
+
+
+def _run_native(loop: _NativeLoop, p: Plan, t0, h, n_steps, opts: _Options, pending, data, objects, info, bar,
+                bar_every) -> tuple[int, bool]:
+    """The macro steps of a run in the compiled loop; returns the last recorded row and whether the run completed."""
+    chunk = bar_every if bar is not None else 4096  # back in Python now and then: progress, Ctrl-C
+    while True:
+        k_start = loop.k
+        k_end = min(k_start + chunk, n_steps)
+        loop.advance(k_end, loop.step_begin if k_end == n_steps else 0, opts)
+        if opts.terminated:
+            loop.pending_outputs(pending)
+            return _terminate(p, t0, h, loop.k - 1, opts, pending, data, objects, info), False
+        if bar is not None:
+            bar.update(k_end - k_start)
+        if k_end == n_steps:
+            return n_steps, True
+
+
 # -- the run -----------------------------------------------------------------------------------------
 def run(system, t_end: float, h: float, *, t0: float = 0.0, method: str = "gauss-seidel", loops: str = "refuse",
         loop_tol: float = 1e-10, loop_max_iter: int = 100, discard_retries: int = 0,
         record: Sequence[str] | None = None, progress: bool | str = False, profile: bool = False,
-        out: str | Path | None = None) -> Results:
-    """Simulate ``system`` from ``t0`` to ``t_end`` with macro step ``h`` (see :meth:`System.run`)."""
+        out: str | Path | None = None, engine: str = "auto") -> Results:
+    """Simulate ``system`` from ``t0`` to ``t_end`` with macro step ``h`` (see :meth:`System.run`).
+
+    ``engine`` ``"compiled"`` runs the plan in the compiled loop (:class:`_NativeLoop`), ``"python"``
+    in the Python loop below, ``"auto"`` (default) in the compiled loop whenever the plan allows it
+    (:func:`native_obstacle`); both give the same results. ``Results.info["engine"]`` says which ran.
+    """
     from cosim.runtime.system import AlgebraicLoopError, WiringError
 
     n_steps = _check_arguments(t_end, h, t0, method, loops, discard_retries, loop_max_iter)
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
     blocks = list(system.blocks.values())
     if not blocks:
         raise WiringError(["the system has no blocks"])
@@ -393,9 +618,13 @@ def run(system, t_end: float, h: float, *, t0: float = 0.0, method: str = "gauss
         b.may_roll_back = save
     data = np.full((n_steps + 1, sum(n for _, _, n in p.columns)), np.nan)
     objects = np.full((n_steps + 1, sum(n for _, _, n in p.object_columns)), None, dtype=object)
-    info = dict(t0=t0, h=h, n_steps=n_steps, method=method)
+    obstacle = None if engine == "python" else native_obstacle(p)
+    if engine == "compiled" and obstacle is not None:
+        raise ValueError(f"engine='compiled' cannot run this system: {obstacle}; use engine='auto' or 'python'")
+    info = dict(t0=t0, h=h, n_steps=n_steps, method=method,
+                engine="python" if engine == "python" or obstacle is not None else "compiled")
     k, t, warnings, phase = 0, t0, 0, "setup"
-    bar = None
+    bar = loop = None
     pending: dict[str, np.ndarray] = {}
     wall0 = _time.perf_counter()
     try:
@@ -403,6 +632,12 @@ def run(system, t_end: float, h: float, *, t0: float = 0.0, method: str = "gauss
         phase = "resolve"
         bar = _progress_bar(progress, n_steps)
         bar_every = max(1, n_steps // 200)
+        if info["engine"] == "compiled":
+            loop = _NativeLoop(p, blocks, data, t0, h, profile)
+            k, completed = _run_native(loop, p, t0, h, n_steps, opts, pending, data, objects, info, bar, bar_every)
+            warnings = loop.collect(opts)
+            return _results(t0, h, k, data[: k + 1], objects[: k + 1], p, info, wall0, warnings, opts.timers,
+                            completed=completed)
         for k in range(n_steps + 1):
             t = t0 + k * h
             resolve(p, t, k, opts, pending)
@@ -420,6 +655,10 @@ def run(system, t_end: float, h: float, *, t0: float = 0.0, method: str = "gauss
                 bar.update(bar_every)
         return _results(t0, h, n_steps, data, objects, p, info, wall0, warnings, opts.timers, completed=True)
     except Exception as exc:
+        if loop is not None:
+            k, phase = loop.k, loop.phase
+            t = t0 + k * h
+            warnings = loop.collect(opts)
         partial = _results(t0, h, k, data[: k + 1], objects[: k + 1], p, info, wall0, warnings, opts.timers,
                            completed=False)
         error = _translate(exc, system, t, h, phase, partial)

@@ -286,7 +286,7 @@ class System:
     def run(self, t_end: float, h: float, *, t0: float = 0.0, method: str = "gauss-seidel",
             loops: str = "refuse", loop_tol: float = 1e-10, loop_max_iter: int = 100,
             discard_retries: int = 0, record: Sequence[str] | None = None, progress: bool | str = False,
-            profile: bool = False, out: str | Path | None = None) -> Results:
+            profile: bool = False, out: str | Path | None = None, engine: str = "auto") -> Results:
         """Simulate from ``t0`` to ``t_end`` with macro step ``h`` (the loop is :func:`cosim.runtime.algorithm.run`).
 
         Parameters
@@ -312,6 +312,9 @@ class System:
         out : path-like, optional
             CSV file for the results when the run fails (partial results are always attached
             to the :class:`CosimError`).
+        engine : {"auto", "compiled", "python"}
+            Where the macro steps run: the compiled loop (native code calling the blocks' kernels,
+            :mod:`cosim.runtime.native`) when the plan allows it (``"auto"``), always, or the Python loop.
 
         Returns
         -------
@@ -321,7 +324,7 @@ class System:
 
         return algorithm.run(self, t_end, h, t0=t0, method=method, loops=loops, loop_tol=loop_tol,
                              loop_max_iter=loop_max_iter, discard_retries=discard_retries, record=record,
-                             progress=progress, profile=profile, out=out)
+                             progress=progress, profile=profile, out=out, engine=engine)
 
     def close(self) -> None:
         """Close every block (:meth:`run` already does so after each run; this is for blocks set up by hand)."""

@@ -325,6 +325,14 @@ class Block:
         """Return to the snapshot stored by :meth:`save`; :class:`RollbackError` if not supported."""
         raise RollbackError(f"block {self.name!r} ({type(self).__name__}) cannot roll back")
 
+    def native_kernel(self):
+        """The block's work as native code for the compiled run loop, or None (the loop calls the Python methods).
+
+        Called after :meth:`setup`; see :class:`cosim.runtime.native.NativeKernel`. A kernel and the
+        Python methods must share one state, so that either may be called between the other's calls.
+        """
+        return None
+
     def close(self) -> None:
         """Free every resource; safe to call more than once and after a failed setup."""
 

@@ -71,3 +71,9 @@ class TableSource(Block):
         k = int(round((t + h - self._t0) / self._h))
         self.y[:] = self._grid[min(k, self._grid.shape[0] - 1)]
         return Status.OK
+
+    def native_kernel(self):
+        """The same row copy in C (:func:`cosim.runtime.native.table_kernel`), for the compiled run loop."""
+        from cosim.runtime.native import table_kernel
+
+        return table_kernel(self._grid, self._t0, self._h, self.y)
