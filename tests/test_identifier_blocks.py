@@ -1,10 +1,11 @@
-"""The NARX blocks: ONNX feedforward against the reference streaming wrapper, on-line identifier against partial_fit."""
+"""The NARX blocks: ONNX and generated-C feedforward against the reference streaming wrapper and the numpy network,
+on-line identifier against partial_fit."""
 
 import numpy as np
 import pytest
 
 from cosim.runtime.blocks import TableSource
-from cosim.identification.blocks import IdentifierBlock, NarxOnnxBlock
+from cosim.identification.blocks import IdentifierBlock, NarxCBlock, NarxOnnxBlock
 from cosim.runtime.system import System
 from cosim.identification.narx import NARX
 from cosim.identification.onnx import NarxStream, export_onnx
@@ -111,3 +112,61 @@ def test_generic_onnx_block_evaluates_its_graph_at_every_point(tmp_path):
     np.testing.assert_allclose(res["sq.y"], v ** 2, rtol=1e-15, atol=1e-15)
     with pytest.raises(ValueError, match="units given for unknown ONNX inputs/outputs"):
         OnnxBlock(tmp_path / "square.onnx", "sq", units={"z": "m"})
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_c_block_with_measured_feedback_is_the_one_step_prediction(delay):
+    # the independent reference: the numpy network on the regressor matrix, in float64 throughout
+    t, U, Y = data(60, seed=1)
+    model = NARX(input_lags=2, output_lags=2, input_delay=delay, hidden=4, method="online", random_state=3).fit(
+        *data()[1:])
+    blk = NarxCBlock(model, "narx", feedback="measured")
+    assert blk.has_feedthrough == (delay == 0)
+    res = System([TableSource("src", t, {"u": U, "y": Y}), blk], [("src.u", "narx.u"), ("src.y", "narx.y_meas")]
+                 ).run(t_end=t[-1], h=1.0)
+    assert res.info["engine"] == "compiled"
+    np.testing.assert_allclose(res["narx.y_hat"][model.max_lag_:], model.predict(U, Y), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("feedback", ["measured", "free-run"])
+@pytest.mark.parametrize("delays", [[0, 1], [1, 1]])
+def test_c_block_predicts_what_the_float64_onnx_block_predicts(tmp_path, feedback, delays):
+    t, U, Y = data(80, seed=4)
+    model = NARX(input_lags=[2, 1], output_lags=[1, 2], input_delay=delays, hidden=4, method="online",
+                 random_state=2).fit(*data()[1:])
+    onnx64 = export_onnx(model, tmp_path / "m64.onnx", dtype="float64")
+    u0, y0 = np.array([0.1, -0.2]), np.array([0.3, 0.05])
+    conns = [("src.u", "narx.u")] + ([("src.y", "narx.y_meas")] if feedback == "measured" else [])
+    out = {}
+    for kind, make in (("onnx", lambda: NarxOnnxBlock(onnx64, "narx", feedback=feedback, u0=u0, y0=y0)),
+                       ("c", lambda: NarxCBlock(model, "narx", feedback=feedback, u0=u0, y0=y0))):
+        for engine in ("python", "compiled"):
+            res = System([TableSource("src", t, {"u": U, "y": Y}), make()], conns).run(t_end=t[-1], h=1.0,
+                                                                                       engine=engine)
+            out[kind, engine] = res["narx.y_hat"]
+    scale = np.max(np.abs(out["onnx", "python"]))
+    for key, y in out.items():
+        np.testing.assert_allclose(y, out["onnx", "python"], rtol=0, atol=1e-12 * scale, err_msg=str(key))
+    np.testing.assert_array_equal(out["c", "python"], out["c", "compiled"])  # one kernel, two loops
+
+
+def test_c_block_loads_a_model_file_or_dict(tmp_path):
+    t, U, Y = data(40, seed=5)
+    model = NARX(input_lags=2, output_lags=1, input_delay=1, hidden=3, method="online", random_state=1).fit(U, Y)
+    runs = []
+    for source in (model, model.to_dict(), model.save(tmp_path / "m.json"), model.save(tmp_path / "m.npz")):
+        blk = NarxCBlock(source, "narx", feedback="free-run", y0=Y[0])
+        runs.append(System([TableSource("src", t, {"u": U}), blk], [("src.u", "narx.u")]).run(t_end=t[-1], h=1.0))
+    for r in runs[1:]:
+        np.testing.assert_allclose(r["narx.y_hat"], runs[0]["narx.y_hat"], rtol=1e-15, atol=1e-15)
+
+
+def test_c_block_bad_arguments(tmp_path):
+    model = NARX(input_lags=1, output_lags=1, input_delay=1, hidden=2, method="online", random_state=0).fit(
+        *data(30)[1:])
+    with pytest.raises(ValueError, match="feedback must be"):
+        NarxCBlock(model, "n", feedback="closed")
+    with pytest.raises(ValueError, match="u0 must have 2 values"):
+        NarxCBlock(model, "n", u0=[1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="model file must end in .json or .npz"):
+        NarxCBlock(tmp_path / "model.onnx", "n")

@@ -13,17 +13,24 @@
 * :class:`NarxOnnxBlock` evaluates an exported NARX network with onnxruntime at every
   communication point through the streaming wrapper :class:`cosim.identification.onnx.NarxStream`
   (its delay line and bound buffers): at sample ``k`` the regressor holds ``u(k)`` and
-  ``y(k-1)``.
+  ``y(k-1)``. It is the block for a network users embed as ONNX.
+* :class:`NarxCBlock` evaluates the same network, with the same ports and timing, as its generated
+  C (:func:`symbolic.narx.network.narx_step_function`), one C call per evaluation and step.
+
+The compiled engine of the identifier and :class:`NarxCBlock` hand their C to the compiled run
+loop (:meth:`~cosim.runtime.blocks.Block.native_kernel`), so that a 1 kHz step makes no Python call for them.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 
 from cosim.runtime.blocks import Block, Port, Status
 from symbolic.narx.regressors import RegressorSpec
 
-__all__ = ["IdentifierBlock", "NarxOnnxBlock", "ENGINES"]
+__all__ = ["IdentifierBlock", "NarxOnnxBlock", "NarxCBlock", "ENGINES"]
 
 #: The identifier block's learning engines.
 ENGINES = ("compiled", "partial_fit")
@@ -107,6 +114,7 @@ class IdentifierBlock(Block):
         self._Y = np.zeros((max(chunk, self._k0 + 1), n_y))
         self._n = 0
         self._learner = None  # the compiled engine's OnlineLearner, made at the first setup
+        self._kernel = None
         self._est: list[np.ndarray] = []
         self._tgt: list[np.ndarray] = []
 
@@ -121,13 +129,22 @@ class IdentifierBlock(Block):
             self._learner = OnlineLearner(self.estimator, self._u_off.size, self._y_off.size,
                                           offset=np.concatenate([self._u_off, self._y_off]),
                                           scale=np.concatenate([self._u_sc, self._y_sc]), capacity=self.chunk)
-        self._learn = None if self._learner is None else self._learner.learn
+        self._kernel = None
+        if self._learner is not None:
+            # room for every estimate of the run: the C step never has to hand back a full buffer
+            self._learner.reserve(self._learner.n_pending + n_steps // self.rate + 2)
+            self._kernel = self._learner.kernel(self.u, self.y)
+            self._kstep, self._kctx = self._kernel.step, self._kernel.ctx
+
+    def native_kernel(self):
+        """The compiled engine's learner as a native step (one C call per sample); None for ``"partial_fit"``."""
+        return self._kernel
 
     def step(self, t, h):
-        if self._learn is not None:
-            est = self._learn(self.u)
-            if est is not None:
-                self.y[:] = est
+        if self._kernel is not None:
+            code = self._kstep(self._kctx, t, h)
+            if code:
+                self._kernel.finish("step", code, t, h)
             return Status.OK
         i = self._n
         self._U[i] = (self.u[: self._U.shape[1]] - self._u_off) / self._u_sc
@@ -215,6 +232,23 @@ class IdentifierBlock(Block):
         return NARX.from_dict(d)
 
 
+def _narx_ports(spec, input_units, output_units, feedback: str):
+    """Inputs, outputs and feedthrough of a NARX block (``u``, with ``feedback="measured"`` also ``y_meas``; ``y_hat``)."""
+    n_u, n_y = spec.n_inputs, spec.n_outputs
+    uu = tuple(u or "" for u in (input_units or [""] * n_u))
+    yu = tuple(u or "" for u in (output_units or [""] * n_y))
+    ins = [Port("u", n_u, uu)] + ([Port("y_meas", n_y, yu)] if feedback == "measured" else [])
+    zero_delay = any(lag == 0 for _, lag in spec.input_columns)
+    return ins, [Port("y_hat", n_y, yu)], {"y_hat": ["u"]} if zero_delay else False
+
+
+def _start_values(name: str, what: str, value, n: int) -> np.ndarray:
+    out = np.zeros(n) if value is None else np.asarray(value, dtype=float).reshape(-1)
+    if out.shape != (n,):
+        raise ValueError(f"block {name!r}: {what} must have {n} values, got {out.shape}")
+    return out
+
+
 class NarxOnnxBlock(Block):
     """A NARX network exported to ONNX, evaluated in the loop (e.g. as feedforward).
 
@@ -245,25 +279,12 @@ class NarxOnnxBlock(Block):
         self.stream = NarxStream(path)
         self.model = self.stream.model
         spec, meta = self.model.spec, self.model.meta
-        n_u, n_y = spec.n_inputs, spec.n_outputs
-        uu = meta.get("input_units") or [""] * n_u
-        yu = meta.get("output_units") or [""] * n_y
-        uu = tuple(u or "" for u in uu)
-        yu = tuple(u or "" for u in yu)
-        ins = [Port("u", n_u, uu)]
-        if feedback == "measured":
-            ins.append(Port("y_meas", n_y, yu))
-        zero_delay = any(lag == 0 for _, lag in spec.input_columns)
-        super().__init__(name, ins, [Port("y_hat", n_y, yu)], feedthrough={"y_hat": ["u"]} if zero_delay else False,
-                         rate=rate)
+        ins, outs, ft = _narx_ports(spec, meta.get("input_units"), meta.get("output_units"), feedback)
+        super().__init__(name, ins, outs, feedthrough=ft, rate=rate)
         self.samples_inputs = True
         self.feedback = feedback
-        self.y0 = np.zeros(n_y) if y0 is None else np.asarray(y0, dtype=float).reshape(-1)
-        if self.y0.shape != (n_y,):
-            raise ValueError(f"block {name!r}: y0 must have {n_y} values, got {self.y0.shape}")
-        self.u0 = np.zeros(n_u) if u0 is None else np.asarray(u0, dtype=float).reshape(-1)
-        if self.u0.shape != (n_u,):
-            raise ValueError(f"block {name!r}: u0 must have {n_u} values, got {self.u0.shape}")
+        self.y0 = _start_values(name, "y0", y0, spec.n_outputs)
+        self.u0 = _start_values(name, "u0", u0, spec.n_inputs)
         self._line = self.stream.line
         self._push, self._predict = self._line.push, self.stream.predict  # bound once: called at every step
         self._ft = self.has_feedthrough  # a property that scans the ports: read once, not every step
@@ -290,3 +311,110 @@ class NarxOnnxBlock(Block):
         if not self._ft:
             self.y[:] = self._predict()  # y_hat(k+1) uses u(k), y(k) and older samples only
         return Status.OK
+
+
+class NarxCBlock(Block):
+    """A NARX network evaluated in the loop as its generated C, with the ports and timing of :class:`NarxOnnxBlock`.
+
+    The network is the streaming predictor ``narx_step(u_new, y_new, state) -> (y_hat, state_next)``
+    of :func:`symbolic.narx.network.narx_step_function` (float64 weights, the scaling explicit),
+    generated and compiled once through :mod:`fmus.codegen`; the delay line is its ``state``. One
+    evaluation or step is one C call (``cosim_narx_*`` of :mod:`cosim.runtime.native`), which the
+    compiled run loop makes without Python. It predicts what the float64 ONNX export of the same
+    model predicts; the default float32 export differs by the rounding of its weights.
+
+    Parameters
+    ----------
+    model : cosim.identification.narx.NARX, dict or path-like
+        A fitted estimator, its model dict (:mod:`symbolic.narx.schema`) or a saved model file
+        (``.json`` / ``.npz``, :meth:`cosim.identification.narx.NARX.load`).
+    name : str
+    feedback : {"free-run", "measured"}
+        Where ``y(k-1)`` of the regressor comes from: the block's own previous output, or the
+        input port ``y_meas``.
+    u0, y0 : array_like, optional
+        The past inputs and outputs before the start (default zeros).
+    rate : int
+
+    Ports
+    -----
+    As :class:`NarxOnnxBlock`: inputs ``u`` (and ``y_meas``), output ``y_hat``.
+    """
+
+    def __init__(self, model, name: str, *, feedback: str = "free-run", u0=None, y0=None, rate: int = 1):
+        from cosim.identification.narx import NARX
+        from cosim.identification.onnx import DelayLine
+        from cosim.runtime.native import casadi_entry
+        from symbolic.narx.network import narx_step_function
+        from symbolic.narx.schema import validate
+
+        if feedback not in ("free-run", "measured"):
+            raise ValueError(f"block {name!r}: feedback must be 'free-run' or 'measured', got {feedback!r}")
+        if isinstance(model, (str, Path)):
+            model = NARX.load(model)
+        d = model.to_dict() if hasattr(model, "to_dict") else dict(model)
+        spec = validate(d, header=False).spec
+        self.spec = spec
+        ins, outs, ft = _narx_ports(spec, d.get("input_units"), d.get("output_units"), feedback)
+        super().__init__(name, ins, outs, feedthrough=ft, rate=rate)
+        self.samples_inputs = True
+        self.feedback = feedback
+        n_u, n_y = spec.n_inputs, spec.n_outputs
+        self.y0 = _start_values(name, "y0", y0, n_y)
+        self.u0 = _start_values(name, "u0", u0, n_u)
+        self.function = narx_step_function(d)
+        entry = casadi_entry({"step": self.function}, "narx_step")["step"]
+        # the start: every past sample is [u0, y0], in the state layout of narx_step (DelayLine's)
+        line = DelayLine(spec)
+        line.reset(self.u0, self.y0)
+        self._state0 = line.state.copy()
+        n_s = self._state0.size
+        self._state, self._state_next = np.zeros(max(n_s, 1)), np.zeros(max(n_s, 1))
+        self._y_last, self._y_scratch = np.zeros(n_y), np.zeros(n_y)
+        self._entry, self._n_s = entry, n_s
+        self._ctx = None
+
+    def _bind(self):
+        from cosim.runtime.native import library, pointer
+
+        ffi, lib = library()
+        n_u = self.spec.n_inputs
+        feedback = self.y if self.feedback == "free-run" else self.u[n_u:]
+        self._ctx = ffi.new("cosim_narx *", {
+            "narx_step": self._entry, "n_u": n_u, "n_y": self.spec.n_outputs, "n_s": self._n_s,
+            "state": pointer(self._state), "state_next": pointer(self._state_next), "y_last": pointer(self._y_last),
+            "y_scratch": pointer(self._y_scratch), "u_in": pointer(self.u), "y_feedback": pointer(feedback),
+            "y": pointer(self.y), "feedthrough": bool(self.has_feedthrough)})
+        self._evaluate, self._step, self._predict = lib.cosim_narx_evaluate, lib.cosim_narx_step, lib.cosim_narx_predict
+
+    def setup(self, t0, h, n_steps):
+        self._reset_inputs()
+        if self._ctx is None:
+            self._bind()
+        self._state[: self._n_s] = self._state0
+        self._y_last[:] = self.y0
+        if self.has_feedthrough:
+            self.y[:] = self.y0
+        else:
+            self._check(self._predict(self._ctx))
+
+    def _check(self, code):
+        if code:
+            raise RuntimeError(f"block {self.name!r}: the generated NARX C returned code {code}")
+
+    def evaluate(self, t):
+        self._check(self._evaluate(self._ctx, t))
+
+    def step(self, t, h):
+        self._check(self._step(self._ctx, t, h))
+        return Status.OK
+
+    def native_kernel(self):
+        """The network's C calls for the compiled run loop (the same struct the Python methods call)."""
+        from cosim.runtime.native import NativeKernel
+
+        def finish(phase, code, t, h):
+            self._check(code)
+
+        return NativeKernel(self._ctx, evaluate=self._evaluate, step=self._step, finish=finish,
+                            keep=(self._state, self._state_next, self._y_last, self._y_scratch))
