@@ -174,10 +174,10 @@ def test_local_dask_cluster_gives_the_same_result(tiny_study, data):
     result, _ = tiny_study
     cfg = replace(TINY, activations=("rbf",))
     dist = run_study(data, cfg, scheduler="local", store=None, progress=False)
-    # same tasks, other processes (whose BLAS may run single-threaded): equal up to rounding
-    np.testing.assert_allclose(dist.results["rbf"].gamma.snr, result.results["rbf"].gamma.snr, rtol=1e-6)
-    np.testing.assert_allclose(dist.results["rbf"].step5["trajectory_1"]["online_continued"],
-                               result.results["rbf"].step5["trajectory_1"]["online_continued"], rtol=1e-6)
+    # same tasks on the cluster's threads: the C time loops give the same bits wherever they run
+    np.testing.assert_array_equal(dist.results["rbf"].gamma.snr, result.results["rbf"].gamma.snr)
+    np.testing.assert_array_equal(dist.results["rbf"].step5["trajectory_1"]["online_continued"],
+                                  result.results["rbf"].step5["trajectory_1"]["online_continued"])
 
 
 def test_existing_scheduler_address(tiny_study, data):
@@ -187,7 +187,7 @@ def test_existing_scheduler_address(tiny_study, data):
     cfg = replace(TINY, activations=("tanh",))
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
         dist = run_study(data, cfg, scheduler=cluster.scheduler_address, store=None, progress=False)
-    np.testing.assert_allclose(dist.results["tanh"].lags.snr, result.results["tanh"].lags.snr, rtol=1e-6)
+    np.testing.assert_array_equal(dist.results["tanh"].lags.snr, result.results["tanh"].lags.snr)
 
 
 def test_report_files(tiny_study, tmp_path):

@@ -27,10 +27,11 @@ the network's channels (the operating envelope of all trajectories, the default,
 training trajectory alone), because the test trajectories lie at other heights.
 
 Execution: every step is split into tasks (groups of networks that share one time loop, see
-:func:`cosim.identification.fann.online_run` and :func:`run_task`), run by
-:class:`cosim.identification.study.runner.Runner` on a Dask distributed cluster (a local one by default,
-or an existing scheduler address, whose workers must have this package installed) or in-process
-(``scheduler="sync"``). Each task's result is saved under ``<store>/tasks/<key>.npz``, keyed by a hash
+:func:`cosim.identification.fann.online_run` and :func:`run_task`), whose time loops run in C
+(:mod:`cosim.identification.study.engine`, the same arithmetic), run by
+:class:`cosim.identification.study.runner.Runner` on a Dask distributed cluster (by default one inside this
+process whose two threads run tasks side by side, or an existing scheduler address, whose workers must have
+this package installed) or one by one in this process (``scheduler="sync"``). Each task's result is saved under ``<store>/tasks/<key>.npz``, keyed by a hash
 of the data and the task, so an interrupted study resumes without recomputing finished tasks.
 """
 
@@ -49,6 +50,7 @@ from cosim.identification import fann
 from cosim.identification.arx import ARX
 from cosim.identification.metrics import snr as _snr
 from cosim.identification.narx import NARX, _fit_scaling
+from cosim.identification.study import engine
 from cosim.identification.study.runner import Runner, TaskStore
 from symbolic.conventions import N_LEGS, POSE_NAMES, POSE_UNITS
 from symbolic.narx.regressors import RegressorSpec
@@ -59,7 +61,7 @@ __all__ = ["StudyConfig", "StudyData", "Sweep", "ActivationResult", "StudyResult
 
 #: gamma = 0.01, 0.05, 0.1, ..., 0.95, 0.98, 1 (section 3.3)
 PAPER_GAMMAS = (0.01,) + tuple(round(0.05 * i, 2) for i in range(1, 20)) + (0.98, 1.0)
-_ENGINE_VERSION = 3
+_ENGINE_VERSION = 4  # 4: the time loops in C (study/engine.py)
 
 
 @dataclass(frozen=True)
@@ -281,41 +283,40 @@ def run_task(task: dict, poses: np.ndarray, forces: np.ndarray, scaling) -> dict
     start = np.zeros(B, dtype=int)
     gam = np.zeros(B)
     groups = np.repeat(np.arange(G), C * S)
-    for gi in range(G):
-        for ci, (g, n_h, n_q, n_qp) in enumerate(configs):
-            spec = _spec(n_q, n_qp, n_in, n_out)
-            cols = [col_index[("u",) + c] for c in spec.input_columns]
-            cols += [col_index[("y",) + c] for c in spec.output_columns]
-            for si, s in enumerate(seeds):
-                b = (gi * C + ci) * S + si
-                if cont[gi]:
-                    w = {k: np.asarray(init[k][si]) for k in ("W1", "b1", "W2", "b2")}
-                else:
-                    w = fann.init_weights(spec.n_features, n_h, n_out, [int(task["seed"]), int(s)])
-                W1[b][np.ix_(np.arange(n_h), cols)] = w["W1"]
-                b1[b, :n_h] = w["b1"]
-                W2[b, :, :n_h] = w["W2"]
-                b2[b] = w["b2"]
-                hmask[b, :n_h] = 1.0
-                imask[b, cols] = 1.0
-                start[b] = spec.max_lag - k0_min
-                gam[b] = g
+    for ci, (g, n_h, n_q, n_qp) in enumerate(configs):
+        spec = _spec(n_q, n_qp, n_in, n_out)
+        cols = np.array([col_index[("u",) + c] for c in spec.input_columns]
+                        + [col_index[("y",) + c] for c in spec.output_columns], dtype=int)
+        fresh = _initial_weights(spec.n_features, n_h, n_out, int(task["seed"]), tuple(int(s) for s in seeds))
+        for gi in range(G):
+            rows = slice((gi * C + ci) * S, (gi * C + ci + 1) * S)  # the S weight sets of this config and group
+            w = {k: np.asarray(init[k]) for k in ("W1", "b1", "W2", "b2")} if cont[gi] else fresh
+            W1[rows, :n_h, cols] = w["W1"]
+            b1[rows, :n_h] = w["b1"]
+            W2[rows, :, :n_h] = w["W2"]
+            b2[rows] = w["b2"]
+            hmask[rows, :n_h] = 1.0
+            imask[rows, cols] = 1.0
+            start[rows] = spec.max_lag - k0_min
+            gam[rows] = g
     if G == 1:
         X, T, Y0, grp = Xs[0], Ts[0], Y0s[0], None
     else:
         X, T, Y0, grp = np.stack(Xs), np.stack(Ts), np.stack(Y0s), groups
     st_arg = start if start.any() else None
-    res = fann.online_run({"W1": W1, "b1": b1, "W2": W2, "b2": b2}, X, T, gam, act, hidden_mask=hmask,
-                          input_mask=imask, start=st_arg, limit=float(task["limit"]), groups=grp)
+    res = engine.online_run({"W1": W1, "b1": b1, "W2": W2, "b2": b2}, X, T, gam, act, hidden_mask=hmask,
+                            input_mask=imask, start=st_arg, limit=float(task["limit"]), groups=grp)
     # eq. (6) in newtons: the errors scale with the output scale, the signal is the raw force
-    num = np.array([np.sum(forces[trajs[groups[b]]][k0_min + start[b] :] ** 2, axis=0) for b in range(B)])
+    signal = {key: np.sum(forces[trajs[key[0]]][k0_min + key[1]:] ** 2, axis=0)
+              for key in set(zip(groups.tolist(), start.tolist()))}
+    num = np.array([signal[gb, sb] for gb, sb in zip(groups.tolist(), start.tolist())])
     with np.errstate(divide="ignore", invalid="ignore"):
         snr = 10.0 * np.log10(num / (res.sq_error * ys**2))
     snr[res.diverged] = np.nan
     # free-run of the final networks on the same trajectory, with frozen weights, in one loop
     n_uc = len(sup.input_columns)
-    Yh = fann.freerun_batch(res.weights, X[..., :n_uc], Y0, sup.output_columns, act, hidden_mask=hmask,
-                            start=st_arg, Y_rest=T if st_arg is not None else None, groups=grp)
+    Yh = engine.freerun_batch(res.weights, X[..., :n_uc], Y0, sup.output_columns, act, hidden_mask=hmask,
+                              start=st_arg, Y_rest=T if st_arg is not None else None, groups=grp)
     fr = np.full((B, n_out), np.nan)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for b in range(B):
@@ -332,6 +333,17 @@ def run_task(task: dict, poses: np.ndarray, forces: np.ndarray, scaling) -> dict
         out["W1"] = out["W1"][:, :n_h]
         out["b1"] = out["b1"][:, :n_h]
         out["W2"] = out["W2"][:, :, :n_h]
+    return out
+
+
+@functools.lru_cache(maxsize=256)
+def _initial_weights(n_x: int, n_h: int, n_y: int, seed: int, sets: tuple) -> dict:
+    """The initial weights of Step 0 for the weight sets ``sets``, stacked ``(S, ...)`` (read-only, cached: every
+    step draws the same sets for every parameter value of a network size)."""
+    ws = [fann.init_weights(n_x, n_h, n_y, [seed, s]) for s in sets]
+    out = {k: np.stack([w[k] for w in ws]) for k in ("W1", "b1", "W2", "b2")}
+    for v in out.values():
+        v.flags.writeable = False
     return out
 
 
@@ -552,8 +564,8 @@ def run_study(data: StudyData, config: StudyConfig = StudyConfig(), *, scheduler
     data : StudyData
     config : StudyConfig
     scheduler : {"local", "sync"} or str
-        ``"local"`` starts a local Dask cluster (2 worker processes); ``"sync"`` runs in this
-        process; any other string is the address of a running scheduler (``tcp://host:port``).
+        ``"local"`` starts a Dask cluster in this process (two threads); ``"sync"`` runs the tasks one by
+        one in this process; any other string is the address of a running scheduler (``tcp://host:port``).
     store : path-like, optional
         Folder for the per-task results (``<store>/tasks``), which makes the study resumable.
     progress : bool

@@ -69,8 +69,11 @@ class Runner:
     key : callable
         ``key(task, scaling) -> str``, the identity of a task in the store.
     scheduler : {"local", "sync"} or str
-        ``"local"`` starts a local cluster (2 worker processes, 1 thread each); ``"sync"`` runs in this
-        process; any other string is the address of a running scheduler (``tcp://host:port``).
+        ``"local"`` starts a Dask cluster inside this process (one worker, two threads: the task
+        function's time loops are C that releases the GIL, so threads use both cores without starting
+        worker processes or sending them the data); ``"sync"`` runs the tasks one by one in this
+        process; any other string is the address of a running scheduler (``tcp://host:port``),
+        whose workers must have this package installed.
     store : TaskStore, optional
     progress : bool
         Show a tqdm progress bar per task list.
@@ -121,7 +124,7 @@ class Runner:
 
         t0 = time.perf_counter()
         if self.scheduler in (None, "local"):
-            self.cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+            self.cluster = LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None,
                                         silence_logs=40)
             self.client = Client(self.cluster)
         else:
