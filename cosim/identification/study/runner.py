@@ -136,15 +136,12 @@ class Runner:
 
     def run(self, tasks: list[dict], label: str, scaling=None) -> list[dict]:
         """The results of ``tasks`` in their order: loaded from the store, or computed and stored as they arrive."""
-        from tqdm.auto import tqdm
-
         sc = self.scaling if scaling is None else scaling
         keys = [self.key(t, sc) for t in tasks]
         results = [None if self.store is None else self.store.load(k) for k in keys]
         todo = [i for i, r in enumerate(results) if r is None]
         self.reused += len(tasks) - len(todo)
-        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=label, disable=not self.progress,
-                   leave=False)
+        bar = _progress(self.progress, total=len(tasks), initial=len(tasks) - len(todo), desc=label, leave=False)
         if todo:
             self._connect()
         try:
@@ -172,3 +169,20 @@ class Runner:
     def _keep(self, key, result):
         if self.store is not None:
             self.store.save(key, result)
+
+
+class _NoBar:
+    def update(self, n=1):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(show: bool, **kw):
+    """A tqdm bar, or a stand-in when there is none to show (tqdm's import alone costs about 0.3 s)."""
+    if not show:
+        return _NoBar()
+    from tqdm.auto import tqdm
+
+    return tqdm(**kw)
