@@ -14,6 +14,12 @@ the same run:
 3. 10 s of the plant (cosine forces around the static hold forces, viscous friction 100 N s/m):
    the FMU (RK4, 1 ms, one sub-step, through fmpy) against scipy ``solve_ivp`` (RK45, rtol 1e-6)
    on the Python model ``robot.forward_dynamics``.
+4. One FMU step as the master makes it (set 6 forces, doStep 1 ms, get every output): the
+   master's ``FMUBlock.step`` (one native call, ``cosim.runtime.native``) against its baseline, a
+   bare cffi call of the same native entry ``cosim_fmu_step`` from a Python loop; beside them the
+   three fmpy/ctypes calls the block made before and the FMU's own work, the same calls in a C loop.
+   The overhead of a row is its time minus the C loop's; target: ``FMUBlock.step`` within 1.5x of
+   the bare cffi call.
 """
 
 from __future__ import annotations
@@ -283,6 +289,137 @@ def bench_10s(plant, repeat):
             ["FMU via fmpy, RK4 1 ms, 1 sub-step (10000 x set+step+get)", f"{m_fmu:.3f}", f"{m_fmu / m_sp:.3f}"]])
 
 
+_STEP_DRIVER = textwrap.dedent(r"""
+    #include <dlfcn.h>
+    #include <stdio.h>
+    #include <stdlib.h>
+    #include <string.h>
+    #include <time.h>
+    #include "fmi2Functions.h"
+    static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2String c, fmi2String m, ...)
+    { (void)e; (void)n; (void)s; (void)c; fprintf(stderr, "%s\n", m); }
+    static double now(void) { struct timespec ts; clock_gettime(CLOCK_MONOTONIC, &ts); return ts.tv_sec + 1e-9 * ts.tv_nsec; }
+    static int parse(const char *text, unsigned *out) {
+        int n = 0;
+        char *s = strdup(text);
+        for (char *tok = strtok(s, ","); tok; tok = strtok(NULL, ",")) out[n++] = (unsigned)atoi(tok);
+        free(s);
+        return n;
+    }
+    /* argv: library guid vr_in vr_out values_in n_steps -> prints seconds per set + doStep + get */
+    int main(int argc, char **argv) {
+        (void)argc;
+        void *fmu = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+        if (!fmu) { printf("dlopen failed: %s\n", dlerror()); return 2; }
+        unsigned vr_in[256], vr_out[256];
+        int n_in = parse(argv[3], vr_in), n_out = parse(argv[4], vr_out), n_steps = atoi(argv[6]);
+        double u[256], y[256];
+        char *s = strdup(argv[5]);
+        int i = 0;
+        for (char *tok = strtok(s, ","); tok && i < n_in; tok = strtok(NULL, ",")) u[i++] = atof(tok);
+        free(s);
+        fmi2InstantiateTYPE *inst = (fmi2InstantiateTYPE *)dlsym(fmu, "fmi2Instantiate");
+        fmi2SetupExperimentTYPE *setup = (fmi2SetupExperimentTYPE *)dlsym(fmu, "fmi2SetupExperiment");
+        fmi2EnterInitializationModeTYPE *enter = (fmi2EnterInitializationModeTYPE *)dlsym(fmu, "fmi2EnterInitializationMode");
+        fmi2ExitInitializationModeTYPE *exit_ = (fmi2ExitInitializationModeTYPE *)dlsym(fmu, "fmi2ExitInitializationMode");
+        fmi2DoStepTYPE *step = (fmi2DoStepTYPE *)dlsym(fmu, "fmi2DoStep");
+        fmi2SetRealTYPE *setr = (fmi2SetRealTYPE *)dlsym(fmu, "fmi2SetReal");
+        fmi2GetRealTYPE *getr = (fmi2GetRealTYPE *)dlsym(fmu, "fmi2GetReal");
+        fmi2FreeInstanceTYPE *freei = (fmi2FreeInstanceTYPE *)dlsym(fmu, "fmi2FreeInstance");
+        fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
+        fmi2Component c = inst("bench", fmi2CoSimulation, argv[2], "", &cb, fmi2False, fmi2False);
+        if (!c) { printf("instantiate failed\n"); return 2; }
+        setup(c, fmi2False, 0, 0, fmi2False, 0); enter(c); exit_(c);
+        double t0 = now();
+        for (int k = 0; k < n_steps; k++) {
+            if (setr(c, vr_in, (size_t)n_in, u) > fmi2Warning || step(c, k * 1e-3, 1e-3, fmi2True) > fmi2Warning ||
+                getr(c, vr_out, (size_t)n_out, y) > fmi2Warning) { printf("step failed\n"); return 3; }
+        }
+        printf("%.9e\n", (now() - t0) / n_steps);
+        freei(c);
+        return 0;
+    }
+""")
+
+
+def bench_native_step(path, md, repeat, n_steps=2000):
+    from cosim.experiments.pgk6.wiring import pgk6_ports
+    from cosim.runtime import native
+    from cosim.runtime.blocks import FMUBlock
+
+    h = 1e-3
+    blk = FMUBlock(path, "plant", ports=pgk6_ports("plant"))
+    hold = np.array([float(v.start) for v in md.modelVariables if v.name in QM]) / 1.02
+    vr_in = [v.valueReference for v in md.modelVariables if v.causality == "input"]
+    vr_out = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+    assert len(vr_in) == blk.n_u and len(vr_out) == blk.n_y  # the block's own calls: every port is Real
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        (tmp / "driver.c").write_text(_STEP_DRIVER)
+        exe = tmp / "driver"
+        subprocess.run([c_compiler(), "-O2", "-Wall", f"-I{fmi_headers_dir()}", str(tmp / "driver.c"), "-o", str(exe),
+                        "-ldl"], check=True)
+        folder = extract(str(path), unzipdir=tmp / "fmu")
+        lib = Path(folder) / "binaries" / "linux64" / "PGK6_Plant.so"
+
+        def floor():
+            out = subprocess.run([str(exe), str(lib), md.guid, ",".join(map(str, vr_in)), ",".join(map(str, vr_out)),
+                                  ",".join(repr(float(v)) for v in hold), str(n_steps)],
+                                 capture_output=True, text=True, check=True).stdout
+            return float(out.split()[0])
+
+        def python_loop(kind):
+            blk.setup(0.0, h, n_steps)
+            blk.u[:] = hold
+            try:
+                if kind == "cffi":
+                    f, ctx = native.library()[1].cosim_fmu_step, blk._n
+                    t0 = time.perf_counter()
+                    for k in range(n_steps):
+                        f(ctx, k * h, h)
+                elif kind == "block":
+                    step = blk.step
+                    t0 = time.perf_counter()
+                    for k in range(n_steps):
+                        step(k * h, h)
+                else:  # the block's previous path: three ctypes calls on pre-built arrays, statuses checked
+                    fn, c = blk._fmu._functions, blk._c
+                    s_, d_, g_ = fn["fmi2SetReal"], fn["fmi2DoStep"], fn["fmi2GetReal"]
+                    vi, vo = (ctypes.c_uint * len(vr_in))(*vr_in), (ctypes.c_uint * len(vr_out))(*vr_out)
+                    u = (ctypes.c_double * len(vr_in))(*hold)
+                    y = (ctypes.c_double * len(vr_out))()
+                    t0 = time.perf_counter()
+                    for k in range(n_steps):
+                        if s_(c, vi, len(vr_in), u) > 1 or d_(c, k * h, h, 1) > 1 or g_(c, vo, len(vr_out), y) > 1:
+                            raise RuntimeError("a call failed")
+                return (time.perf_counter() - t0) / n_steps
+            finally:
+                blk.close()
+
+        cases = {"C loop: fmi2SetReal + fmi2DoStep + fmi2GetReal, no Python (the FMU's own work)": floor,
+                 "bare cffi call of the native entry cosim_fmu_step (baseline)": lambda: python_loop("cffi"),
+                 "FMUBlock.step, the master's FMU block (one native call)": lambda: python_loop("block"),
+                 "three ctypes calls set + doStep + get (the block's calls before)": lambda: python_loop("ctypes")}
+        times = {label: [] for label in cases}
+        for _ in range(repeat):  # interleaved, so that load changes hit every case alike
+            for label, run in cases.items():
+                times[label].append(run() * 1e6)
+    med = {label: statistics.median(v) for label, v in times.items()}
+    labels = list(cases)
+    c_floor, base = med[labels[0]], med[labels[1]]
+    rows = []
+    for label in labels:
+        m = med[label]
+        over = m - c_floor
+        target = "yes" if m <= 1.5 * base else "NO"
+        rows.append([label, f"{m:.2f}", f"{over:.2f}" if label != labels[0] else "",
+                     f"{m / base:.2f}", f"{over / (base - c_floor):.2f}" if label != labels[0] else "",
+                     target if label == labels[2] else ""])
+    _table(f"4. us per FMU step as the master makes it (set {len(vr_in)} + doStep 1 ms + get {len(vr_out)}), median "
+           f"of {repeat} x {n_steps} steps",
+           ["case", "us", "overhead us", "vs cffi call", "overhead vs cffi call's", "<= 1.5x"], rows)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=7, help="runs per case (median)")
@@ -299,6 +436,7 @@ def main(argv=None) -> int:
             bench_10s(plant, max(1, args.repeat // 3))
         finally:
             plant.close()
+    bench_native_step(path, md, args.repeat)
     return 0
 
 
