@@ -21,7 +21,14 @@ when ``k`` is a multiple of its ``rate``, with step ``rate*h``; its outputs are 
 
 Every copy between blocks is planned once (:func:`plan`): a list of ``(destination buffer,
 slice, source buffer, slice)`` per block and phase, adjacent slices fused, so that a macro
-step is slice copies and block calls only.
+step is slice copies and block calls only. By default the plan then runs as native operations
+(:class:`_NativeLoop`, ``cosim_run`` of :mod:`cosim.runtime.native`): copies between the flat
+buffers, recordings into the result rows and block calls, with no Python per macro step for the
+blocks that have a native kernel (FMUs, the table source, the PD law, the NARX and identifier blocks)
+and a cffi callback for the others. Whatever a kernel hands back (an FMU's Discard or terminate
+request, an error, an exception) is finished by the same Python code as in the Python loop, so both
+give the same rows, statuses and errors; iterated groups, Discard retries and String / Binary /
+64-bit signals keep the Python loop (``engine`` of :func:`run`, :func:`native_obstacle`).
 
 A block that asks to end the run (:attr:`Status.TERMINATED`, an FMU's terminate request) ends it
 cleanly: the run stops after that macro step (at ``t_{k+1}`` when the block reached it, else at

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,17 +36,27 @@ import numpy as np
 __all__ = ["library", "pointer", "NativeKernel", "casadi_entry", "table_kernel", "feedback_kernel"]
 
 _HERE = Path(__file__).resolve().parent
+_LOCK = threading.Lock()
+_LOADED: list = []
 
 
-@functools.lru_cache(maxsize=1)
 def library():
     """``(ffi, lib)``: the compiled ``native.c`` (built once per content hash) and its cffi declarations.
+
+    Loaded once per process, under a lock (threads may ask at the same time).
 
     Raises
     ------
     RuntimeError
         There is no C compiler (the message names what needs one), or the C did not compile.
     """
+    with _LOCK:
+        if not _LOADED:
+            _LOADED.append(_build_library())
+        return _LOADED[0]
+
+
+def _build_library():
     import cffi
 
     from fmus.build import fmi_headers_dir

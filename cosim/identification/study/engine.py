@@ -21,7 +21,7 @@ True
 
 from __future__ import annotations
 
-import functools
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -31,10 +31,19 @@ from cosim.identification.fann import ACTIVATIONS, OnlineResult
 __all__ = ["online_run", "freerun_batch"]
 
 _HERE = Path(__file__).resolve().parent
+_LOCK = threading.Lock()
+_LOADED: list = []
 
 
-@functools.lru_cache(maxsize=1)
 def _library():
+    """``(ffi, lib)`` of ``engine.c``, loaded once per process (under a lock: the study's threads may ask together)."""
+    with _LOCK:
+        if not _LOADED:
+            _LOADED.append(_build_library())
+        return _LOADED[0]
+
+
+def _build_library():
     import cffi
 
     from fmus.codegen import compiled_library

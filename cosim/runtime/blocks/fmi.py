@@ -1,4 +1,5 @@
-"""Co-simulation FMU blocks: FMI 2.0 / 3.0 through fmpy's low-level calls, ports of every type from the model description."""
+"""Co-simulation FMU blocks: FMI 2.0 / 3.0 loaded by fmpy, stepped by one native call, ports of every type from the
+model description."""
 
 from __future__ import annotations
 
@@ -625,6 +626,12 @@ class FMUBlock(_FMUBase):
 
     Notes
     -----
+    fmpy loads the FMU and makes the life-cycle calls; a step (set every input, ``doStep``, get
+    every output) is one call of the runtime's native entry ``cosim_fmu_step``
+    (:mod:`cosim.runtime.native`) on value arrays bound at setup, and the compiled run loop makes
+    that call with no Python in between (:meth:`native_kernel`). String, Binary and 64-bit integer
+    ports are set and read by Python channels around it.
+
     The direct feedthrough is read from ``ModelStructure/Outputs`` (an output without a
     ``dependencies`` attribute depends on every input). Rollback is available when the FMU
     declares ``canGetAndSetFMUstate``. Every FMI status above Warning raises
