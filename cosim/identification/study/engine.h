@@ -19,7 +19,7 @@ typedef struct {
     int tanh;                  /* 1: tanh hidden layer; 0: exp(-n^2) */
     double *sq;                /* out: B x n_y sums of squared errors (NaN once diverged) */
     char *diverged;            /* out: B flags */
-    double *work;              /* scratch of 5 n_h + 2 n_y + 2 n_x + n_h (n_x + n_y) doubles */
+    double *work;              /* scratch of 4 (n_h (n_x + n_y + 5) + 3 n_x + 4 n_y) doubles (4 lanes) */
     long *index;               /* scratch of n_h + n_x longs */
 } cosim_online_batch;
 
@@ -37,7 +37,7 @@ typedef struct {
     const double *hidden_mask; /* B x n_h, or NULL */
     int tanh;
     double *out;               /* out: B x N x n_y predictions; all NaN for a network that blew up */
-    double *buf;               /* scratch of (k0 + N) x n_y + 2 n_h + (n_h + 1) (n_xu + n_oc) + n_h n_y doubles */
+    double *buf;               /* scratch of 4 (n_h (n_xu + n_oc + n_y + 4) + n_xu + n_oc + n_y + (k0 + N) n_y) doubles */
     long *index;               /* scratch of n_h + n_xu + n_oc longs */
 } cosim_freerun_batch;
 

@@ -31,6 +31,7 @@ from cosim.identification.fann import ACTIVATIONS, OnlineResult
 __all__ = ["online_run", "freerun_batch"]
 
 _HERE = Path(__file__).resolve().parent
+_LANES = 4  # networks per vector in engine.c (LANES)
 _LOCK = threading.Lock()
 _LOADED: list = []
 
@@ -50,7 +51,7 @@ def _build_library():
 
     header = (_HERE / "engine.h").read_text()
     path = compiled_library("cosim_study_engine", {"engine.c": (_HERE / "engine.c").read_text(), "engine.h": header},
-                            extra_flags=("-O3", "-Wall", "-Wextra", "-Werror"))
+                            extra_flags=("-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror"))
     ffi = cffi.FFI()
     ffi.cdef(header)
     return ffi, ffi.dlopen(str(path), ffi.RTLD_NOW | ffi.RTLD_LOCAL)
@@ -101,7 +102,7 @@ def online_run(weights: dict, X, T, gamma, activation: str, *, hidden_mask=None,
     st = None if start is None else np.ascontiguousarray(start, dtype=np.int_)
     sq = np.zeros((B, n_y))
     diverged = np.zeros(B, dtype=np.int8)
-    work = np.empty(5 * n_h + 2 * n_y + 2 * n_x + n_h * (n_x + n_y))
+    work = np.empty(_LANES * (n_h * (n_x + n_y + 5) + 3 * n_x + 4 * n_y))
     index = np.empty(n_h + n_x, dtype=np.int_)
     ffi, lib = _library()
     batch = ffi.new("cosim_online_batch *", {
@@ -142,7 +143,7 @@ def freerun_batch(weights: dict, Xu, Y0, output_columns, activation: str, *, hid
     hm = None if hidden_mask is None else np.ascontiguousarray(hidden_mask, dtype=float)
     st = None if start is None else np.ascontiguousarray(start, dtype=np.int_)
     out = np.empty((B, N, n_y))
-    buf = np.empty((k0 + N) * n_y + 2 * n_h + (n_h + 1) * n_x + n_h * n_y)
+    buf = np.empty(_LANES * (n_h * (n_x + n_y + 4) + n_x + n_y + (k0 + N) * n_y))
     index = np.empty(n_h + n_x, dtype=np.int_)
     ffi, lib = _library()
     batch = ffi.new("cosim_freerun_batch *", {
