@@ -410,8 +410,11 @@ class NarxCBlock(Block):
         return Status.OK
 
     def native_kernel(self):
-        """The network's C calls for the compiled run loop (the same struct the Python methods call)."""
+        """The network's C calls for the compiled run loop (the same struct the Python methods call); None before setup."""
         from cosim.runtime.native import NativeKernel
+
+        if self._ctx is None:
+            return None
 
         def finish(phase, code, t, h):
             self._check(code)

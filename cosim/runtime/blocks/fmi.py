@@ -662,6 +662,7 @@ class FMUBlock(_FMUBase):
         self._n = None  # the native struct (cosim_fmu), made at setup
         self._may_roll_back = False
         self._obj_in = self._obj_out = ()
+        self._objects = False
         self.terminated_at: float | None = None
         self.terminate_reason = ""
         #: FMI 3 events handled in event mode, and early returns, in the last run
@@ -763,6 +764,7 @@ class FMUBlock(_FMUBase):
             "no_prior": not self.may_roll_back, "u": native.pointer(self.u), "y": native.pointer(self.y),
             "n_in": n_in, "n_out": n_out, "in": ins, "out": outs})
         self._native_keep, self._native_names = keep, names
+        self._objects = bool(self._obj_in or self._obj_out)
         self._nset, self._nget, self._neval = lib.cosim_fmu_set, lib.cosim_fmu_get, lib.cosim_fmu_evaluate
         self._nstep, self._ndo = lib.cosim_fmu_step, lib.cosim_fmu_do_step
         self._codes = (lib.COSIM_FMU_CALL_FAILED, lib.COSIM_FMU_STEP_UNUSUAL)
@@ -841,21 +843,23 @@ class FMUBlock(_FMUBase):
                            f"the discrete states did not settle after 1000 event iterations at t = {t:.6g} s")
 
     def step(self, t, h):
-        if self._obj_in:
-            for ch in self._obj_in:
-                st = ch.put()
-                if st > 1:
-                    self._check(ch.name, st)
+        if self._objects:
+            return self._step_with_objects(t, h)
+        code = self._nstep(self._n, t, h)  # the hot path: one native call, then a table look-up
+        return _STATUS[code] if code < 2 else self._native_finish("step", code, t, h)
+
+    def _step_with_objects(self, t, h):
+        for ch in self._obj_in:
+            st = ch.put()
+            if st > 1:
+                self._check(ch.name, st)
         code = self._nstep(self._n, t, h)
         if code > 1:
-            if code == self._codes[0]:
-                self._native_failed()
-            return self._unusual_step(t, h, self._n.step_status)
-        if self._obj_out:
-            for ch in self._obj_out:
-                st = ch.take()
-                if st > 1:
-                    self._check(ch.name, st)
+            return self._native_finish("step", code, t, h)
+        for ch in self._obj_out:
+            st = ch.take()
+            if st > 1:
+                self._check(ch.name, st)
         return _STATUS[code]
 
     def _unusual_step(self, t, h, st):
@@ -933,6 +937,7 @@ class FMUBlock(_FMUBase):
         self._state = ctypes.c_void_p()
         self._n = None  # the instance goes: nothing may call into it through the native struct
         self._obj_in = self._obj_out = ()
+        self._objects = False
         super().close()
 
 

@@ -76,4 +76,4 @@ class TableSource(Block):
         """The same row copy in C (:func:`cosim.runtime.native.table_kernel`), for the compiled run loop."""
         from cosim.runtime.native import table_kernel
 
-        return table_kernel(self._grid, self._t0, self._h, self.y)
+        return None if self._grid is None else table_kernel(self._grid, self._t0, self._h, self.y)
