@@ -404,19 +404,21 @@ def bench_native_step(path, md, repeat, n_steps=2000):
         for _ in range(repeat):  # interleaved, so that load changes hit every case alike
             for label, run in cases.items():
                 times[label].append(run() * 1e6)
-    med = {label: statistics.median(v) for label, v in times.items()}
     labels = list(cases)
-    c_floor, base = med[labels[0]], med[labels[1]]
+    floor, base = times[labels[0]], times[labels[1]]
     rows = []
     for label in labels:
-        m = med[label]
-        over = m - c_floor
-        target = "yes" if m <= 1.5 * base else "NO"
-        rows.append([label, f"{m:.2f}", f"{over:.2f}" if label != labels[0] else "",
-                     f"{m / base:.2f}", f"{over / (base - c_floor):.2f}" if label != labels[0] else "",
-                     target if label == labels[2] else ""])
+        v = times[label]
+        # ratios paired within a repeat (the cases of one repeat ran back to back), then their median
+        ratio = statistics.median(x / b for x, b in zip(v, base))
+        over = statistics.median(x - f for x, f in zip(v, floor))
+        over_ratio = statistics.median((x - f) / (b - f) for x, b, f in zip(v, base, floor))
+        first = label == labels[0]
+        rows.append([label, f"{statistics.median(v):.2f}", "" if first else f"{over:.2f}", f"{ratio:.2f}",
+                     "" if first else f"{over_ratio:.2f}",
+                     ("yes" if ratio <= 1.5 else "NO") if label == labels[2] else ""])
     _table(f"4. us per FMU step as the master makes it (set {len(vr_in)} + doStep 1 ms + get {len(vr_out)}), median "
-           f"of {repeat} x {n_steps} steps",
+           f"of {repeat} x {n_steps} steps; ratios and overheads paired within a repeat",
            ["case", "us", "overhead us", "vs cffi call", "overhead vs cffi call's", "<= 1.5x"], rows)
 
 

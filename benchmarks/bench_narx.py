@@ -14,8 +14,8 @@ Run:  /work/.venv/bin/python benchmarks/bench_narx.py [--repeats 5] [--baseline 
 3. The whole default study (HTF + RBF, Steps 2-5, 20 weight sets, 2001 samples) with
    :func:`cosim.identification.study.algorithm.run_study`, in this tree and in the *baseline tree*
    (``--baseline``, default the merge-base of ``HEAD`` and ``main``: today's code), each with its
-   local cluster and in-process, the runs alternated; wall time, and CPU time of the in-process runs
-   (the work itself: one core). Then whether the results are the same (success rates, choices,
+   local cluster and in-process, the runs alternated; wall time, and CPU time where the work runs in
+   the measuring process (the in-process runs and this tree's cluster of threads). Then whether the results are the same (success rates, choices,
    SNR) and how far SNR values move when the numpy engine's initial weights move by one ulp.
    ``--one-by-one`` adds the networks run one by one with the straightforward per-sample loop (a
    timed sample, scaled to the study's network count).
@@ -230,7 +230,7 @@ def _compare(old: dict, new: dict) -> list[str]:
     def walk(a, b, path):
         if isinstance(a, dict):
             for k in a:
-                if k != "timings_s":
+                if k not in ("timings_s", "config"):  # the configuration is the same by construction
                     walk(a[k], b.get(k) if isinstance(b, dict) else None, f"{path}/{k}")
         elif isinstance(a, list):
             for i, (x, y) in enumerate(zip(a, b)):
@@ -305,7 +305,9 @@ def bench_study(data, repeats, revision, one_by_one, sample):
     rows = []
     for (tree_, s), v in runs.items():
         wall = statistics.median(w for w, _ in v)
-        cpu = statistics.median(c for _, c in v) if s == "sync" else None
+        # this process's CPU time holds the in-process runs, and this tree's local cluster (threads of this process);
+        # the baseline's local cluster works in worker processes
+        cpu = statistics.median(c for _, c in v) if s == "sync" or tree_ == "this tree" else None
         rows.append((f"{tree_} ({commit if tree_ == 'today' else 'HEAD'}), scheduler={s!r}", f"{wall:.2f}",
                      f"{cpu:.2f}" if cpu is not None else "(in the workers)", f"{wall / base:.2f}",
                      ", ".join(f"{w:.2f}" for w, _ in v)))
