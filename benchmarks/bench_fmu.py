@@ -19,7 +19,7 @@ the same run:
    bare cffi call of the same native entry ``cosim_fmu_step`` from a Python loop; beside them the
    three fmpy/ctypes calls the block made before and the FMU's own work, the same calls in a C loop.
    The overhead of a row is its time minus the C loop's; target: ``FMUBlock.step`` within 1.5x of
-   the bare cffi call.
+   the bare cffi call (ratios of times paired within a repeat, then their median).
 """
 
 from __future__ import annotations
@@ -412,14 +412,14 @@ def bench_native_step(path, md, repeat, n_steps=2000):
         # ratios paired within a repeat (the cases of one repeat ran back to back), then their median
         ratio = statistics.median(x / b for x, b in zip(v, base))
         over = statistics.median(x - f for x, f in zip(v, floor))
-        over_ratio = statistics.median((x - f) / (b - f) for x, b, f in zip(v, base, floor))
         first = label == labels[0]
         rows.append([label, f"{statistics.median(v):.2f}", "" if first else f"{over:.2f}", f"{ratio:.2f}",
-                     "" if first else f"{over_ratio:.2f}",
                      ("yes" if ratio <= 1.5 else "NO") if label == labels[2] else ""])
+    # (a ratio of overheads is not shown: the C loop runs in another process, and the difference of two
+    # noisy times of the same size as the cffi call's own cost is mostly noise on a shared machine)
     _table(f"4. us per FMU step as the master makes it (set {len(vr_in)} + doStep 1 ms + get {len(vr_out)}), median "
            f"of {repeat} x {n_steps} steps; ratios and overheads paired within a repeat",
-           ["case", "us", "overhead us", "vs cffi call", "overhead vs cffi call's", "<= 1.5x"], rows)
+           ["case", "us", "overhead us (over the C loop)", "vs cffi call", "<= 1.5x"], rows)
 
 
 def main(argv=None) -> int:
