@@ -263,3 +263,23 @@ def test_the_identifier_kernel_learns_alike_and_reports_a_non_finite_sample():
             make(bad).run(t_end=t[-1], h=1.0, engine=engine)
         messages.append(str(e.value))
     assert messages[0] == messages[1] and "non-finite sample" in messages[1] and "'ident'" in messages[1]
+
+
+@pytest.mark.parametrize("source, includes", [("cosim/runtime/native.c", True),
+                                              ("cosim/identification/study/engine.c", False)])
+def test_the_native_c_compiles_without_warnings(source, includes):
+    # the libraries are built without -Werror (another compiler's new warning must not break them): the
+    # warnings are caught here instead
+    import os
+    import subprocess
+    from pathlib import Path
+
+    from fmus.build import fmi_headers_dir
+    from fmus.codegen import c_compiler
+
+    path = Path(__file__).resolve().parents[1] / source
+    cmd = [c_compiler(), "-O2", "-Wall", "-Wextra", "-Werror", "-c", "-o", os.devnull, f"-I{path.parent}", str(path)]
+    if includes:
+        cmd.insert(-1, f"-I{fmi_headers_dir()}")
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr

@@ -65,8 +65,9 @@ def _build_library():
     header = (_HERE / "native.h").read_text()
     sources = {"native.c": (_HERE / "native.c").read_text(), "native.h": header}
     try:
-        path = compiled_library("cosim_native", sources, include_dirs=(fmi_headers_dir(),),
-                                extra_flags=("-Wall", "-Wextra", "-Werror"))
+        # no -Werror here: a warning of another compiler version must not make the master unusable (the tests
+        # compile this C with -Wall -Wextra -Werror)
+        path = compiled_library("cosim_native", sources, include_dirs=(fmi_headers_dir(),))
     except RuntimeError as exc:
         raise RuntimeError(f"the co-simulation runtime needs its native code (cosim/runtime/native.c) compiled: "
                            f"{exc}") from exc

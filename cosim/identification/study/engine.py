@@ -51,7 +51,7 @@ def _build_library():
 
     header = (_HERE / "engine.h").read_text()
     path = compiled_library("cosim_study_engine", {"engine.c": (_HERE / "engine.c").read_text(), "engine.h": header},
-                            extra_flags=("-O3", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror"))
+                            extra_flags=("-O3", "-ffp-contract=off"))
     ffi = cffi.FFI()
     ffi.cdef(header)
     return ffi, ffi.dlopen(str(path), ffi.RTLD_NOW | ffi.RTLD_LOCAL)
