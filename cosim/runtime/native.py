@@ -9,7 +9,7 @@ The kernels here are generic (an FMU's set + doStep + get, a resampled table, an
 law); the identification package adds its NARX network and on-line learner on the same structs.
 
 cffi is used in ABI mode (``ffi.dlopen`` of the library built by the toolkit's own compiler
-cache): a call costs about half of a ctypes call with ``argtypes``, structs are declared once
+cache): a call costs less than a ctypes call with ``argtypes`` (benchmarks/bench_fmu.py), structs are declared once
 from the C header, and no compiler is needed at install time. cffi is the maintained FFI of the
 PyPy project, a dependency of much of the scientific Python stack.
 

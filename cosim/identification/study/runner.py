@@ -180,7 +180,8 @@ class _NoBar:
 
 
 def _progress(show: bool, **kw):
-    """A tqdm bar, or a stand-in when there is none to show (tqdm's import alone costs about 0.3 s)."""
+    """A tqdm bar, or a stand-in when there is none to show (tqdm is imported only when a bar is: its import
+    takes a noticeable part of a study that runs in seconds)."""
     if not show:
         return _NoBar()
     from tqdm.auto import tqdm
