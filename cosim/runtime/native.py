@@ -9,9 +9,10 @@ The kernels here are generic (an FMU's set + doStep + get, a resampled table, an
 law); the identification package adds its NARX network and on-line learner on the same structs.
 
 cffi is used in ABI mode (``ffi.dlopen`` of the library built by the toolkit's own compiler
-cache): a call costs less than a ctypes call with ``argtypes`` (benchmarks/bench_fmu.py), structs are declared once
-from the C header, and no compiler is needed at install time. cffi is the maintained FFI of the
-PyPy project, a dependency of much of the scientific Python stack.
+cache): its calls cost less than ctypes calls with ``argtypes`` (``benchmarks/bench_fmu.py``,
+table 4), its structs are declared once from the C header, and it needs no compiler at install
+time. cffi is the maintained FFI of the PyPy project, a dependency of much of the scientific
+Python stack.
 
 >>> ffi, lib = library()
 >>> grid = np.array([[0.0, 1.0], [2.0, 3.0], [4.0, 5.0]])
