@@ -69,8 +69,11 @@ class Runner:
     key : callable
         ``key(task, scaling) -> str``, the identity of a task in the store.
     scheduler : {"local", "sync"} or str
-        ``"local"`` starts a local cluster (2 worker processes, 1 thread each); ``"sync"`` runs in this
-        process; any other string is the address of a running scheduler (``tcp://host:port``).
+        ``"local"`` starts a Dask cluster inside this process (one worker, two threads: the task
+        function's time loops are C that releases the GIL, so threads use both cores without starting
+        worker processes or sending them the data); ``"sync"`` runs the tasks one by one in this
+        process; any other string is the address of a running scheduler (``tcp://host:port``),
+        whose workers must have this package installed.
     store : TaskStore, optional
     progress : bool
         Show a tqdm progress bar per task list.
@@ -121,7 +124,7 @@ class Runner:
 
         t0 = time.perf_counter()
         if self.scheduler in (None, "local"):
-            self.cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+            self.cluster = LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None,
                                         silence_logs=40)
             self.client = Client(self.cluster)
         else:
@@ -133,15 +136,12 @@ class Runner:
 
     def run(self, tasks: list[dict], label: str, scaling=None) -> list[dict]:
         """The results of ``tasks`` in their order: loaded from the store, or computed and stored as they arrive."""
-        from tqdm.auto import tqdm
-
         sc = self.scaling if scaling is None else scaling
         keys = [self.key(t, sc) for t in tasks]
         results = [None if self.store is None else self.store.load(k) for k in keys]
         todo = [i for i, r in enumerate(results) if r is None]
         self.reused += len(tasks) - len(todo)
-        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=label, disable=not self.progress,
-                   leave=False)
+        bar = _progress(self.progress, total=len(tasks), initial=len(tasks) - len(todo), desc=label, leave=False)
         if todo:
             self._connect()
         try:
@@ -169,3 +169,21 @@ class Runner:
     def _keep(self, key, result):
         if self.store is not None:
             self.store.save(key, result)
+
+
+class _NoBar:
+    def update(self, n=1):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(show: bool, **kw):
+    """A tqdm bar, or a stand-in when there is none to show (tqdm is imported only when a bar is: its import
+    takes a noticeable part of a study that runs in seconds)."""
+    if not show:
+        return _NoBar()
+    from tqdm.auto import tqdm
+
+    return tqdm(**kw)
