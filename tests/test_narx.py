@@ -300,7 +300,7 @@ def test_load_errors(tmp_path):
 
 
 @pytest.mark.parametrize("change, match", [
-    (dict(version=2), r"unsupported model version 2 \(field 'version'\)"),
+    (dict(version=3), r"unsupported model version 3 \(field 'version'\)"),
     (dict(activation="relu"), r"field 'activation' must be one of \('tanh', 'rbf'\), got 'relu'"),
     (dict(input_lags=[1, 1.5]), r"field 'input_lags'.*entries must be ints, got 1.5"),
     (dict(input_delay=[1]), "input_delay has 1 entries but input_lags has 2"),

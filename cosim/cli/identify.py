@@ -33,11 +33,25 @@ def add_parser(subparsers) -> None:
     p.add_argument("--input-delay", default="1", help="first input lag: 1 as eq. (7), 0 to use u(k); N or list")
     p.add_argument("--hidden", type=int, default=5, help="hidden neurons n_h")
     p.add_argument("--activation", choices=("tanh", "rbf"), default="tanh", help="hidden-layer function")
-    p.add_argument("--method", choices=("online", "bp", "lm"), default="lm", help="training method")
+    p.add_argument("--method", choices=("online", "bp", "lm", "lbfgs", "adam"), default=None,
+                   help="training method (None: lm for series-parallel, lbfgs for parallel training)")
     p.add_argument("--training", choices=("series-parallel", "parallel"), default="series-parallel",
-                   help="batch methods: one-step (series-parallel) or free-run (parallel) training")
-    p.add_argument("--learning-rate", type=float, default=0.25, help="gamma (online) or batch BP step")
-    p.add_argument("--max-iter", type=int, default=None, help="passes (online; None: 1) or iterations (None: 100)")
+                   help="batch methods: one-step (series-parallel) or free-run (parallel, simulation-error) training")
+    p.add_argument("--linear", action=argparse.BooleanOptionalAction, default=None,
+                   help="a linear ARX bypass beside the tanh units, initialised by least squares (None: on for "
+                        "parallel training by lbfgs/adam)")
+    p.add_argument("--horizon", default=None,
+                   help="parallel training by lbfgs/adam: segment length in samples, 'auto' (growing horizons) or "
+                        "'full' (one free run over the record); None: the default of --training parallel")
+    p.add_argument("--alpha", type=float, default=0.0, help="L2 regularisation of lbfgs/adam training")
+    p.add_argument("--input-range", default=None,
+                   help="declared ranges of the inputs, lo:hi or lo:hi,lo:hi,.. (raw units), scaled to [-1, 1] "
+                        "instead of fitting the training data")
+    p.add_argument("--output-range", default=None, help="declared ranges of the outputs, as --input-range")
+    p.add_argument("--learning-rate", type=float, default=None,
+                   help="gamma (online), batch BP step or Adam step (None: 0.25; Adam 1e-3)")
+    p.add_argument("--max-iter", type=int, default=None,
+                   help="passes (online; None: 1) or iterations (None: 100; lbfgs 1000, adam 2000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
     p.add_argument("--train-range", default=None, help="training samples a:b or seconds as:bs (default: all)")
     p.add_argument("--validate-range", default=None, help="validation samples c:d or seconds cs:ds")
@@ -84,15 +98,50 @@ def _names(text: str) -> list[str]:
     return [s.strip() for s in text.split(",") if s.strip()]
 
 
+def _ranges(text, name: str):
+    """``lo:hi`` or ``lo:hi,lo:hi,..`` as a list of (lo, hi) pairs (one for all channels if only one)."""
+    if text is None:
+        return None
+    pairs = []
+    for part in str(text).split(","):
+        try:
+            lo, hi = (float(v) for v in part.split(":"))
+        except ValueError:
+            raise ValueError(f"{name} must look like lo:hi or lo:hi,lo:hi,.., got {text!r}") from None
+        pairs.append((lo, hi))
+    return pairs[0] if len(pairs) == 1 else pairs
+
+
+#: What ``--training parallel`` uses when --method and --horizon are not given (benchmarks/bench_simerr.py).
+PARALLEL_DEFAULTS = {"method": "lbfgs", "horizon": "auto"}
+
+
+def _horizon(text, training: str, method: str):
+    if text is None:
+        return PARALLEL_DEFAULTS["horizon"] if training == "parallel" and method in ("lbfgs", "adam") else None
+    if text in ("auto", "full"):
+        return None if text == "full" else "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"--horizon must be an int, 'auto' or 'full', got {text!r}") from None
+
+
 def run_identify(args) -> int:
     """``cosim identify``: :func:`cosim.identification.workflow.identify` with the estimator of the arguments."""
     from cosim.identification.narx import NARX
     from cosim.identification.workflow import fmu_name, identify
 
+    method = args.method
+    if method is None:
+        method = PARALLEL_DEFAULTS["method"] if args.training == "parallel" else "lm"
     estimator = NARX(
         input_lags=_ints(args.input_lags, "--input-lags"), output_lags=_ints(args.output_lags, "--output-lags"),
         input_delay=_ints(args.input_delay, "--input-delay"), hidden=args.hidden, activation=args.activation,
-        method=args.method, training=args.training, learning_rate=args.learning_rate, max_iter=args.max_iter,
+        method=method, training=args.training, learning_rate=args.learning_rate, max_iter=args.max_iter,
+        linear=args.linear, horizon=_horizon(args.horizon, args.training, method), alpha=args.alpha,
+        input_range=_ranges(args.input_range, "--input-range"), output_range=_ranges(args.output_range,
+                                                                                  "--output-range"),
         random_state=args.seed,
     )
     res = identify(args.data, _names(args.inputs), _names(args.outputs), args.out, estimator=estimator,

@@ -11,6 +11,11 @@ and the output layer is linear. Weights of one network are the dict ``{"W1": (n_
 "b1": (n_h,), "W2": (n_y, n_h), "b2": (n_y,)}``; the flat parameter vector is
 ``[W1.ravel(), b1, W2.ravel(), b2]`` (``n_w = n_h (n_x + 1) + n_y (n_h + 1)``).
 
+An optional entry ``"L": (n_y, n_x)`` is a linear bypass, ``y_hat = W2 F(W1 x + b1) + b2 + L x``
+(the residual structure of :mod:`symbolic.narx.simulation`): :func:`forward`, :func:`jacobian` and
+:func:`freerun_batch` add it when present; :func:`flatten` and :func:`unflatten` cover eq. (5)'s
+four blocks only (the estimator appends ``L``).
+
 The per-sample cost is ``E(k) = 1/2 ||y(k) - y_hat(k)||^2`` (in scaled units), so one
 on-line back-propagation update with learning rate ``gamma`` is ``w <- w - gamma dE/dw``.
 :func:`online_run` does that for a stack of ``B`` networks in one time loop: this is the
@@ -110,7 +115,8 @@ def forward(w: dict[str, np.ndarray], X: np.ndarray, activation: str) -> np.ndar
     """Network output ``y_hat = W2 F(W1 x + b1) + b2`` for the rows of ``X`` (shape (N, n_x)) -> (N, n_y)."""
     _check_activation(activation)
     h, _ = _act(X @ w["W1"].T + w["b1"], activation)
-    return h @ w["W2"].T + w["b2"]
+    y = h @ w["W2"].T + w["b2"]
+    return y + X @ w["L"].T if "L" in w else y
 
 
 def jacobian(w: dict[str, np.ndarray], X: np.ndarray, activation: str) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +126,8 @@ def jacobian(w: dict[str, np.ndarray], X: np.ndarray, activation: str) -> tuple[
     -------
     Yhat : ndarray, shape (N, n_y)
     J : ndarray, shape (N, n_y, n_w)
-        ``J[k, i, p] = d y_hat_i(k) / d theta_p``, parameter order of :func:`flatten`.
+        ``J[k, i, p] = d y_hat_i(k) / d theta_p``, parameter order of :func:`flatten`, followed by
+        ``L.ravel()`` (row-major) when ``w`` has a linear bypass.
     """
     _check_activation(activation)
     W1, W2 = w["W1"], w["W2"]
@@ -128,14 +135,20 @@ def jacobian(w: dict[str, np.ndarray], X: np.ndarray, activation: str) -> tuple[
     n_h, n_y = W1.shape[0], W2.shape[0]
     h, dh = _act(X @ W1.T + w["b1"], activation)
     Yhat = h @ W2.T + w["b2"]
+    linear = "L" in w
+    if linear:
+        Yhat = Yhat + X @ w["L"].T
     G = W2[None, :, :] * dh[:, None, :]  # (N, n_y, n_h): d y_i / d a_j
-    J = np.empty((N, n_y, n_weights(n_x, n_h, n_y)))
+    n_w = n_weights(n_x, n_h, n_y)
+    J = np.empty((N, n_y, n_w + (n_y * n_x if linear else 0)))
     i = n_h * n_x
     J[:, :, :i] = (G[:, :, :, None] * X[:, None, None, :]).reshape(N, n_y, i)
     J[:, :, i : i + n_h] = G
     i += n_h
     J[:, :, i : i + n_y * n_h] = (np.eye(n_y)[None, :, :, None] * h[:, None, None, :]).reshape(N, n_y, n_y * n_h)
-    J[:, :, i + n_y * n_h :] = np.eye(n_y)[None]
+    J[:, :, i + n_y * n_h : n_w] = np.eye(n_y)[None]
+    if linear:
+        J[:, :, n_w:] = (np.eye(n_y)[None, :, :, None] * X[:, None, None, :]).reshape(N, n_y, n_y * n_x)
     return Yhat, J
 
 
@@ -143,7 +156,8 @@ def input_jacobian(w: dict[str, np.ndarray], X: np.ndarray, activation: str) -> 
     """``d y_hat / d x``, shape (N, n_y, n_x)."""
     _check_activation(activation)
     _, dh = _act(X @ w["W1"].T + w["b1"], activation)
-    return np.einsum("yh,nh,hx->nyx", w["W2"], dh, w["W1"])
+    J = np.einsum("yh,nh,hx->nyx", w["W2"], dh, w["W1"])
+    return J + w["L"][None] if "L" in w else J
 
 
 @dataclass
@@ -325,7 +339,7 @@ def freerun_batch(
     Parameters
     ----------
     weights : dict
-        Stacked weights of ``B`` networks.
+        Stacked weights of ``B`` networks (with ``"L"`` of shape (B, n_y, n_x) for a linear bypass).
     Xu : ndarray, shape (N', n_xu) or (B, N', n_xu)
         Scaled input part of the regressor for samples ``k0 ..``.
     Y0 : ndarray, shape (k0, n_y) or (B, k0, n_y)
@@ -380,17 +394,33 @@ def freerun_batch(
         Au = np.matmul(Xu, W1u) if n_xu else np.zeros((B, Np, n_h))
     Au += b1[:, None, :]
     W1y = np.ascontiguousarray(W1[:, :, n_xu:])  # (B, n_h, n_yc)
+    linear = "L" in weights
+    if linear:  # the bypass: its input part for all samples at once, like the hidden sums
+        L = np.asarray(weights["L"], dtype=float)
+        Lu = np.ascontiguousarray(L[:, :, :n_xu].transpose(0, 2, 1))  # (B, n_xu, n_y)
+        Ly = np.ascontiguousarray(L[:, :, n_xu:])  # (B, n_y, n_yc)
+        if groups is not None:
+            Bu = np.stack([Xu[gi] @ Lu[b] for b, gi in enumerate(groups)])
+        else:
+            Bu = np.matmul(Xu[None] if Xu.ndim == 2 else Xu, Lu)
+        Bu = Bu + b2[:, None, :]
     with np.errstate(over="ignore", invalid="ignore"):
         for i in range(Np):
             k = k0 + i
             if len(ch):
-                a = Au[:, i] + np.einsum("bhx,bx->bh", W1y, buf[:, k - lag, ch])
+                past = buf[:, k - lag, ch]
+                a = Au[:, i] + np.einsum("bhx,bx->bh", W1y, past)
             else:
                 a = Au[:, i]
             h = np.tanh(a) if activation == "tanh" else np.exp(-a * a)
             if mask is not None:
                 h = h * mask
-            y = np.einsum("byh,bh->by", W2, h) + b2
+            if linear:
+                y = np.einsum("byh,bh->by", W2, h) + Bu[:, i]
+                if len(ch):
+                    y = y + np.einsum("byx,bx->by", Ly, past)
+            else:
+                y = np.einsum("byh,bh->by", W2, h) + b2
             if first is None:
                 buf[:, k] = y
             else:

@@ -1,6 +1,8 @@
 """The neural NARX estimator: a one-hidden-layer FANN (eq. (5)) on NARX regressors (eqs. (7)-(8)) of the 6-PGK
-paper, trained on-line (per-sample back-propagation), by batch back-propagation (seed 001) or by
-Levenberg-Marquardt, in series-parallel (one-step) or parallel (free-run) configuration.
+paper, trained on-line (per-sample back-propagation), by batch back-propagation (seed 001), by
+Levenberg-Marquardt, or by L-BFGS / Adam on generated C (:mod:`cosim.identification.simerr`), in
+series-parallel (one-step) or parallel (free-run, simulation-error) configuration, optionally with a
+linear bypass (``y = W2 F(W1 x + b1) + b2 + L x``, initialised from least-squares ARX).
 
 The same class serves the 6-PGK inverse dynamics (6 pose channels in, 6 motor forces out,
 ``input_delay=1``) and the PAM arm of seed 001 (NARX11: 3 measured channels at lags 0 and 1,
@@ -28,11 +30,11 @@ from cosim.identification import fann
 from cosim.identification.metrics import score as _score
 from cosim.io import atomic_write_bytes
 from symbolic.narx.regressors import RegressorSpec
-from symbolic.narx.schema import ARRAY_FIELDS, MODEL_FORMAT, MODEL_VERSION, validate
+from symbolic.narx.schema import ARRAY_FIELDS, MODEL_FORMAT, MODEL_VERSION, OPTIONAL_ARRAY_FIELDS, validate
 
 __all__ = ["NARX", "NotFittedError", "MODEL_FORMAT"]
 
-_METHODS = ("online", "bp", "lm")
+_METHODS = ("online", "bp", "lm", "lbfgs", "adam")
 _TRAINING = ("series-parallel", "parallel")
 _SCALINGS = ("minmax", "standard", "none")
 
@@ -57,22 +59,44 @@ class NARX:
         Number of hidden neurons ``n_h``.
     activation : {"tanh", "rbf"}
         Hidden-layer function (HTF or RBF, see :mod:`cosim.identification.fann`); the output layer is linear.
-    method : {"online", "bp", "lm"}
+    method : {"online", "bp", "lm", "lbfgs", "adam"}
         ``"online"``: the paper's estimation and identification algorithm (estimate, then one
         per-sample gradient step with ``learning_rate``), ``max_iter`` passes (default 1).
         ``"bp"``: batch gradient descent on the MSSE (eq. (6) of seed 001), ``max_iter``
         iterations (default 100), optional ``momentum``. ``"lm"``: Levenberg-Marquardt on the
         same criterion, ``max_iter`` iterations (default 100), damping starting at ``mu``.
-    learning_rate : float
-        ``gamma`` of the paper (on-line) or the step of batch back-propagation, > 0.
+        ``"lbfgs"`` (default 1000 iterations) and ``"adam"`` (default 2000 steps of
+        ``learning_rate``): the same criterion and its exact gradient as generated C
+        (:mod:`cosim.identification.simerr`), fast on long records.
+    learning_rate : float, optional
+        ``gamma`` of the paper (on-line), the step of batch back-propagation, or Adam's step, > 0;
+        ``None``: 0.25, or 1e-3 for Adam.
     max_iter : int, optional
         Passes (on-line) or iterations (batch); see ``method``.
     training : {"series-parallel", "parallel"}
         Batch methods only: fit the one-step predictor, or the free-run simulation
-        (simulation-error / parallel training, gradients by forward sensitivities).
+        (simulation-error / parallel training: gradients through the recurrence, by forward
+        sensitivities for ``"bp"``/``"lm"`` and by CasADi's reverse mode for ``"lbfgs"``/``"adam"``).
+        The free run starts from the measured outputs before it (warm-up from data).
+    linear : bool, optional
+        A linear bypass ``L x`` beside the tanh units, initialised with ``b2`` from least-squares
+        ARX on the scaled training regressors (and ``W2 = 0``, so training starts from the ARX
+        model). ``None``: on for parallel training by L-BFGS or Adam, off otherwise.
+    horizon : int, "auto" or None
+        Parallel training by L-BFGS or Adam: the length of the simulated segments in samples, each
+        warmed up from the measured outputs before it (truncated simulation error); ``None``: one
+        free run over the whole record. ``"auto"``: a curriculum of growing horizons from a few
+        time constants of the ARX initialisation to the whole record (:func:`cosim.identification.simerr.auto_horizons`).
+    alpha : float
+        L2 regularisation ``alpha / 2 ||theta||^2`` of L-BFGS / Adam training, >= 0.
     scaling : {"minmax", "standard", "none"}
         Per-channel scaling fitted on the training data: to [-1, 1], to zero mean and unit
-        standard deviation, or none.
+        standard deviation, or none. A channel with a declared range is scaled from it instead.
+    input_range, output_range : sequence of (low, high), optional
+        Declared ranges of the input and output channels (the robot's workspace and stroke, an
+        FMU's min/max, in raw units), mapped to [-1, 1]; one pair for all channels or one per
+        channel, ``None`` for a channel fitted on the training data. The scaling then does not
+        depend on the data, in particular not on data the model is tested on.
     momentum : float
         Momentum in [0, 1) of batch back-propagation.
     mu : float
@@ -127,10 +151,15 @@ class NARX:
         hidden: int = 5,
         activation: str = "tanh",
         method: str = "online",
-        learning_rate: float = 0.25,
+        learning_rate: float | None = None,
         max_iter: int | None = None,
         training: str = "series-parallel",
+        linear: bool | None = None,
+        horizon=None,
+        alpha: float = 0.0,
         scaling: str = "minmax",
+        input_range=None,
+        output_range=None,
         momentum: float = 0.0,
         mu: float = 1e-3,
         divergence_limit: float = 1e6,
@@ -145,7 +174,12 @@ class NARX:
         self.learning_rate = learning_rate
         self.max_iter = max_iter
         self.training = training
+        self.linear = linear
+        self.horizon = horizon
+        self.alpha = alpha
         self.scaling = scaling
+        self.input_range = input_range
+        self.output_range = output_range
         self.momentum = momentum
         self.mu = mu
         self.divergence_limit = divergence_limit
@@ -153,7 +187,8 @@ class NARX:
 
     # ------------------------------------------------------------------ parameters
     _PARAMS = ("input_lags", "output_lags", "input_delay", "hidden", "activation", "method", "learning_rate",
-               "max_iter", "training", "scaling", "momentum", "mu", "divergence_limit", "random_state")
+               "max_iter", "training", "linear", "horizon", "alpha", "scaling", "input_range", "output_range",
+               "momentum", "mu", "divergence_limit", "random_state")
 
     def get_params(self, deep: bool = True) -> dict:
         """The constructor arguments (scikit-learn contract)."""
@@ -184,8 +219,19 @@ class NARX:
             raise ValueError("training='parallel' (free-run) needs a batch method ('bp' or 'lm'), got method='online'")
         if self.scaling not in _SCALINGS:
             raise ValueError(f"scaling must be one of {_SCALINGS}, got {self.scaling!r}")
-        if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
+        if self.learning_rate is not None and not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"learning_rate must be > 0 or None, got {self.learning_rate!r}")
+        if self.linear not in (None, True, False):
+            raise ValueError(f"linear must be True, False or None, got {self.linear!r}")
+        if self.linear_ and self.method == "online":
+            raise ValueError("the linear bypass (linear=True) needs a batch method, got method='online'")
+        h = self.horizon
+        if not (h is None or h == "auto" or (isinstance(h, (int, np.integer)) and not isinstance(h, bool) and h >= 1)):
+            raise ValueError(f"horizon must be an int >= 1, 'auto' or None, got {h!r}")
+        if h is not None and self.method not in ("lbfgs", "adam"):
+            raise ValueError(f"horizon needs method 'lbfgs' or 'adam', got method={self.method!r}")
+        if not (np.isfinite(self.alpha) and self.alpha >= 0):
+            raise ValueError(f"alpha must be >= 0, got {self.alpha!r}")
         if self.max_iter is not None and (not isinstance(self.max_iter, (int, np.integer)) or self.max_iter < 1):
             raise ValueError(f"max_iter must be an int >= 1 or None, got {self.max_iter!r}")
         if not 0.0 <= self.momentum < 1.0:
@@ -198,7 +244,21 @@ class NARX:
     def _iterations(self) -> int:
         if self.max_iter is not None:
             return int(self.max_iter)
-        return 1 if self.method == "online" else 100
+        return {"online": 1, "lbfgs": 1000, "adam": 2000}.get(self.method, 100)
+
+    @property
+    def learning_rate_(self) -> float:
+        """The step in use: ``learning_rate``, or its default for the method (0.25; Adam 1e-3)."""
+        if self.learning_rate is not None:
+            return float(self.learning_rate)
+        return 1e-3 if self.method == "adam" else 0.25
+
+    @property
+    def linear_(self) -> bool:
+        """Whether the network has the linear bypass (``linear``, or its default for the method and training)."""
+        if self.linear is not None:
+            return bool(self.linear)
+        return self.training == "parallel" and self.method in ("lbfgs", "adam")
 
     # ------------------------------------------------------------------ setup helpers
     def _setup(self, U, Y, input_names, output_names, input_units, output_units):
@@ -210,9 +270,11 @@ class NARX:
         self.output_names_ = _names(output_names, n_out, "y", "output_names")
         self.input_units_ = _names(input_units, n_in, None, "input_units")
         self.output_units_ = _names(output_units, n_out, None, "output_units")
-        self.input_offset_, self.input_scale_ = _fit_scaling(U, self.scaling)
-        self.output_offset_, self.output_scale_ = _fit_scaling(Y, self.scaling)
+        self.input_offset_, self.input_scale_ = _fit_scaling(U, self.scaling, self.input_range, "input_range")
+        self.output_offset_, self.output_scale_ = _fit_scaling(Y, self.scaling, self.output_range, "output_range")
         self.weights_ = fann.init_weights(spec.n_features, int(self.hidden), n_out, self.random_state)
+        if self.linear_:
+            self.weights_["L"] = np.zeros((n_out, spec.n_features))
         self.n_features_in_ = n_in
         self.diverged_ = False
         self.loss_curve_ = []
@@ -240,7 +302,9 @@ class NARX:
     def n_weights_(self) -> int:
         """Number of weights and biases."""
         self._check_fitted()
-        return fann.n_weights(self.spec_.n_features, int(self.weights_["W1"].shape[0]), self.spec_.n_outputs)
+        n_x, n_y = self.spec_.n_features, self.spec_.n_outputs
+        extra = n_x * n_y if "L" in self.weights_ else 0
+        return fann.n_weights(n_x, int(self.weights_["W1"].shape[0]), n_y) + extra
 
     # ------------------------------------------------------------------ training
     def fit(self, U, Y, *, input_names=None, output_names=None, input_units=None, output_units=None) -> "NARX":
@@ -302,7 +366,7 @@ class NARX:
             return
         X, T = self.spec_.build(Us, Ys)
         w = {k: v[None] for k, v in self.weights_.items()}
-        res = fann.online_run(w, X, T, self.learning_rate, self.activation, limit=self.divergence_limit, store=True)
+        res = fann.online_run(w, X, T, self.learning_rate_, self.activation, limit=self.divergence_limit, store=True)
         weights = None if res.diverged[0] else {k: v[0] for k, v in res.weights.items()}
         self._record_pass(weights, res.estimates[0], Y[self.spec_.max_lag :], float(res.sq_error[0].sum()))
 
@@ -385,9 +449,31 @@ class NARX:
     def _shapes(self):
         return self.spec_.n_features, int(self.weights_["W1"].shape[0]), self.spec_.n_outputs
 
+    def _pack(self, w) -> np.ndarray:
+        """Flat parameters: :func:`fann.flatten` then ``L.ravel()`` (the layout of :mod:`symbolic.narx.simulation`)."""
+        theta = fann.flatten(w)
+        return np.concatenate([theta, np.asarray(w["L"], dtype=float).ravel()]) if "L" in w else theta
+
+    def _unpack(self, theta) -> dict:
+        n_x, n_h, n_y = self._shapes()
+        n_w = fann.n_weights(n_x, n_h, n_y)
+        w = fann.unflatten(theta[:n_w], n_x, n_h, n_y)
+        if "L" in self.weights_:
+            w["L"] = np.asarray(theta[n_w:], dtype=float).reshape(n_y, n_x).copy()
+        return w
+
+    def _init_linear(self, Us, Ys) -> None:
+        """The bypass ``L`` and ``b2`` from least squares on the scaled training regressors (ARX), ``W2 = 0``."""
+        X, T = self.spec_.build(Us, Ys)
+        A = np.hstack([X, np.ones((len(X), 1))])
+        coef, *_ = np.linalg.lstsq(A, T, rcond=None)
+        self.weights_["L"] = coef[:-1].T.copy()
+        self.weights_["b2"] = coef[-1].copy()
+        self.weights_["W2"] = np.zeros_like(self.weights_["W2"])
+
     def _residuals(self, theta, Us, Ys, with_jacobian: bool):
         """Predictions minus targets (scaled, flattened) and optionally their Jacobian, one-step or free-run."""
-        w = fann.unflatten(theta, *self._shapes())
+        w = self._unpack(theta)
         if self.training == "series-parallel":
             X, T = self.spec_.build(Us, Ys)
             if with_jacobian:
@@ -405,7 +491,12 @@ class NARX:
         return (Yh - T).ravel(), None
 
     def _batch(self, Us, Ys) -> None:
-        theta = fann.flatten(self.weights_)
+        if self.linear_:
+            self._init_linear(Us, Ys)
+        if self.method in ("lbfgs", "adam"):
+            self._simulation_error(Us, Ys)
+            return
+        theta = self._pack(self.weights_)
         n_rows = len(Us) - self.spec_.max_lag
 
         def loss(r):
@@ -421,7 +512,7 @@ class NARX:
                     if not np.isfinite(current) or np.abs(theta).max() > limit:
                         break
                     grad = J.T @ r / n_rows
-                    velocity = self.momentum * velocity - self.learning_rate * grad
+                    velocity = self.momentum * velocity - self.learning_rate_ * grad
                     theta = theta + velocity
                     r, J = self._residuals(theta, Us, Ys, True)
                     current = loss(r)
@@ -452,11 +543,44 @@ class NARX:
                     r, J = self._residuals(theta, Us, Ys, True)
                     current = loss(r)
                     self.loss_curve_.append(current)
+        self._finish(theta, current)
+
+    def _finish(self, theta, current) -> None:
+        limit = self.divergence_limit
         if not np.isfinite(current) or not np.isfinite(theta).all() or np.abs(theta).max() > limit:
             self.diverged_ = True
             self.training_snr_ = np.full(self.spec_.n_outputs, np.nan)
             return
-        self.weights_ = fann.unflatten(theta, *self._shapes())
+        self.weights_ = self._unpack(theta)
+
+    def _simulation_error(self, Us, Ys) -> None:
+        """L-BFGS or Adam on the (truncated) free-run MSSE through generated C, :mod:`cosim.identification.simerr`."""
+        from cosim.identification.simerr import SimulationError, auto_horizons, minimise
+
+        if self.training == "series-parallel":
+            horizons = [1]  # one-step prediction: every segment is one sample warmed up from data
+        elif self.horizon == "auto":
+            horizons = auto_horizons(self.spec_, self.weights_.get("L"), len(Us))
+        else:
+            horizons = [self.horizon]
+        theta = self._pack(self.weights_)
+        budget = self._iterations()
+        current = np.inf
+        self.horizons_ = []
+        for i, horizon in enumerate(horizons):
+            problem = SimulationError(self.spec_, int(self.weights_["W1"].shape[0]), self.activation, self.linear_,
+                                      horizon, float(self.alpha)).setup(Us, Ys)
+            share = budget // len(horizons) + (1 if i < budget % len(horizons) else 0)
+            res = minimise(problem, theta, optimiser=self.method, max_iter=max(share, 1),
+                           learning_rate=self.learning_rate_)
+            theta = res.theta
+            current = res.loss_curve[-1] if res.loss_curve else np.inf
+            self.loss_curve_.extend(float(v) for v in res.loss_curve)
+            self.horizons_.append({"horizon": problem.horizon_, "iterations": len(res.loss_curve) - 1,
+                                   "evaluations": res.n_evaluations, "seconds": res.seconds,
+                                   "loss": float(problem.loss_grad(theta)[0])})
+            current = self.horizons_[-1]["loss"]
+        self._finish(theta, current if current < 1e29 else np.inf)
 
     # ------------------------------------------------------------------ prediction
     def predict(self, U, Y, mode: str = "one-step") -> np.ndarray:
@@ -527,7 +651,7 @@ class NARX:
             "input_scale": self.input_scale_,
             "output_offset": self.output_offset_,
             "output_scale": self.output_scale_,
-            **{k: self.weights_[k] for k in ("W1", "b1", "W2", "b2")},
+            **{k: self.weights_[k] for k in ("W1", "b1", "W2", "b2", "L") if k in self.weights_},
             "hyperparameters": {k: v for k, v in self.get_params().items() if _jsonable(v)},
             "training": {
                 "diverged": bool(self.diverged_),
@@ -556,7 +680,8 @@ class NARX:
         model = cls(**{k: v for k, v in hp.items() if k in cls._PARAMS})
         model.hidden = checked.n_hidden
         model.spec_ = spec
-        model.weights_ = {k: arr[k] for k in ("W1", "b1", "W2", "b2")}
+        model.weights_ = {k: arr[k] for k in ("W1", "b1", "W2", "b2", "L") if k in arr}
+        model.linear = "L" in arr
         model.input_offset_, model.input_scale_ = arr["input_offset"], arr["input_scale"]
         model.output_offset_, model.output_scale_ = arr["output_offset"], arr["output_scale"]
         model.input_names_ = tuple(d.get("input_names") or _names(None, spec.n_inputs, "u", ""))
@@ -584,9 +709,10 @@ class NARX:
             out = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
             data = json.dumps(out, indent=1, allow_nan=True).encode("utf-8")
         elif path.suffix == ".npz":
-            meta = {k: v for k, v in d.items() if k not in ARRAY_FIELDS}
+            arrays = [k for k in ARRAY_FIELDS + OPTIONAL_ARRAY_FIELDS if k in d]
+            meta = {k: v for k, v in d.items() if k not in arrays}
             buf = io.BytesIO()
-            np.savez(buf, meta=np.array(json.dumps(meta)), **{k: np.asarray(d[k]) for k in ARRAY_FIELDS})
+            np.savez(buf, meta=np.array(json.dumps(meta)), **{k: np.asarray(d[k]) for k in arrays})
             data = buf.getvalue()
         else:
             raise ValueError(f"model file must end in .json or .npz, got {path.name!r}")
@@ -613,7 +739,7 @@ class NARX:
                 if "meta" not in z:
                     raise ValueError(f"{path} has no 'meta' entry: not a {MODEL_FORMAT} file")
                 d = json.loads(str(z["meta"]))
-                d.update({k: z[k] for k in ARRAY_FIELDS if k in z})
+                d.update({k: z[k] for k in ARRAY_FIELDS + OPTIONAL_ARRAY_FIELDS if k in z})
         else:
             raise ValueError(f"model file must end in .json or .npz, got {path.name!r}")
         return cls.from_dict(d, source=path)
@@ -641,8 +767,12 @@ def _names(names, n: int, prefix, what: str) -> tuple[str, ...]:
     return names
 
 
-def _fit_scaling(A: np.ndarray, scaling: str) -> tuple[np.ndarray, np.ndarray]:
-    """Per-channel ``offset, scale`` with ``scaled = (raw - offset) / scale``; a constant channel gets scale 1."""
+def _fit_scaling(A: np.ndarray, scaling: str, declared=None, what: str = "range") -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel ``offset, scale`` with ``scaled = (raw - offset) / scale``; a constant channel gets scale 1.
+
+    ``declared`` (one ``(low, high)`` pair, or one pair or ``None`` per channel) maps the declared
+    range of a channel to [-1, 1] instead of fitting it on ``A``.
+    """
     if scaling == "minmax":
         lo, hi = A.min(axis=0), A.max(axis=0)
         off, sc = (hi + lo) / 2.0, (hi - lo) / 2.0
@@ -651,19 +781,49 @@ def _fit_scaling(A: np.ndarray, scaling: str) -> tuple[np.ndarray, np.ndarray]:
     else:
         off, sc = np.zeros(A.shape[1]), np.ones(A.shape[1])
     sc = np.where(sc > 0, sc, 1.0)
+    for c, pair in enumerate(_declared_ranges(declared, A.shape[1], what)):
+        if pair is not None:
+            off[c], sc[c] = (pair[1] + pair[0]) / 2.0, (pair[1] - pair[0]) / 2.0
     return off, sc
+
+
+def _declared_ranges(declared, n: int, what: str) -> list:
+    """``declared`` as one ``(low, high)`` float pair or ``None`` per channel, validated."""
+    if declared is None:
+        return [None] * n
+    items = list(declared)
+    if len(items) == 2 and all(isinstance(v, (int, float, np.integer, np.floating)) for v in items):
+        items = [tuple(items)] * n  # one pair for every channel
+    if len(items) != n:
+        raise ValueError(f"{what} must be one (low, high) pair or one per channel ({n}), got {declared!r}")
+    out = []
+    for c, pair in enumerate(items):
+        if pair is None:
+            out.append(None)
+            continue
+        try:
+            lo, hi = (float(v) for v in pair)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what}[{c}] must be a (low, high) pair of numbers, got {pair!r}") from None
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise ValueError(f"{what}[{c}] must satisfy low < high (finite), got ({lo}, {hi})")
+        out.append((lo, hi))
+    return out
 
 
 def _freerun_sensitivity(w, Xu, Y0, output_columns, activation):
     """Free-run prediction and its Jacobian w.r.t. the flat weights by forward sensitivity propagation.
 
     ``dy(k)/dtheta = df/dtheta|_x(k) + sum_(c,l) df/dx_(c,l) dy_c(k-l)/dtheta``; the measured
-    initial conditions have zero sensitivity.
+    initial conditions have zero sensitivity. With a linear bypass ``L`` its block follows the
+    network's, as in :meth:`NARX._pack`.
     """
     W1, b1, W2, b2 = w["W1"], w["b1"], w["W2"], w["b2"]
+    L = w.get("L")
     n_h, n_x = W1.shape
     n_y = W2.shape[0]
-    n_w = fann.n_weights(n_x, n_h, n_y)
+    n_net = fann.n_weights(n_x, n_h, n_y)
+    n_w = n_net + (n_y * n_x if L is not None else 0)
     k0 = Y0.shape[0]
     Np, n_xu = Xu.shape
     ch = np.array([c for c, _ in output_columns], dtype=int)
@@ -678,15 +838,19 @@ def _freerun_sensitivity(w, Xu, Y0, output_columns, activation):
         x = np.concatenate([Xu[i], ybuf[k - lag, ch]])
         a = W1 @ x + b1
         h, dh = fann._act(a, activation)
-        ybuf[k] = W2 @ h + b2
+        ybuf[k] = W2 @ h + b2 + (L @ x if L is not None else 0.0)
         G = W2 * dh  # (n_y, n_h)
         Jd = np.empty((n_y, n_w))
         Jd[:, :i1] = (G[:, :, None] * x[None, None, :]).reshape(n_y, i1)
         Jd[:, i1 : i1 + n_h] = G
         Jd[:, i1 + n_h : i1 + n_h + n_y * n_h] = (eye[:, :, None] * h[None, None, :]).reshape(n_y, n_y * n_h)
-        Jd[:, i1 + n_h + n_y * n_h :] = eye
+        Jd[:, i1 + n_h + n_y * n_h : n_net] = eye
+        if L is not None:
+            Jd[:, n_net:] = (eye[:, :, None] * x[None, None, :]).reshape(n_y, n_y * n_x)
         if len(ch):
             Jx = G @ W1[:, n_xu:]  # (n_y, n_yc)
+            if L is not None:
+                Jx = Jx + L[:, n_xu:]
             Jd += Jx @ sbuf[k - lag, ch]
         sbuf[k] = Jd
     return ybuf[k0:], sbuf[k0:]

@@ -10,11 +10,19 @@ The input normalisation stays two explicit nodes (``x_gain = 1 / scale_x``) rath
 multiplied into ``W1``: subtracting the offset first keeps float32 exports accurate when a
 channel moves little around a large mean (``Z`` around 0.55 m). The output scaling is folded
 into the last layer, ``W2' = scale_y W2``, ``b2' = offset_y + scale_y b2``. The RBF
-activation ``exp(-n^2)`` is ``Exp(Neg(Mul(n, n)))``.
+activation ``exp(-n^2)`` is ``Exp(Neg(Mul(n, n)))``. A network with the linear bypass adds
+``Gemm(x_scaled, L')`` with ``L' = scale_y L`` to the output (node ``linear_bypass``).
 The regressor column order is that of :mod:`symbolic.narx.regressors`. Metadata (``metadata_props``,
 JSON values): ``format``, ``input_lags``, ``input_delay``, ``output_lags``, ``input_names``,
 ``output_names``, ``input_units``, ``output_units``, ``regressor_columns``, ``activation``,
-``hidden``, ``training_snr_db``, ``training_snr_med_db``, ``dtype``.
+``hidden``, ``linear``, ``training_snr_db``, ``training_snr_med_db``, ``dtype``, and for running the
+file with no other code, ``max_lag`` and ``sample_columns``.
+
+Free run from the metadata alone: keep the stacked samples ``s(m) = [u(m), y(m)]`` (``input_names``
+then ``output_names``); start with ``max_lag`` measured samples; for each next ``k`` write ``u(k)``
+into ``s(k)`` and gather the regressor ``x_i = s(k - lag_i)[j_i]`` for ``(lag_i, j_i)`` in
+``sample_columns`` (the regressor never reads ``y(k)``), run the graph, and store ``y_hat(k)`` as
+``y(k)`` of ``s(k)``. ``tests/test_onnx_export.py`` does this with onnxruntime and numpy only.
 """
 
 from __future__ import annotations
@@ -92,6 +100,7 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
     x_off, x_gain, W1, b1, W2, b2 = _folded(d, spec)
     n_h, n_x = W1.shape
     n_y = W2.shape[0]
+    linear = d.get("L") is not None
     inits = [
         numpy_helper.from_array(x_off.astype(np_t), "x_offset"),
         numpy_helper.from_array(x_gain.astype(np_t), "x_gain"),
@@ -113,7 +122,16 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
             helper.make_node("Neg", ["net_sq"], ["neg_net_sq"], name="rbf_neg"),
             helper.make_node("Exp", ["neg_net_sq"], ["hidden"], name="rbf_exp"),
         ]
-    nodes.append(helper.make_node("Gemm", ["hidden", "W2", "b2"], ["y_hat"], transB=1, name="linear_output"))
+    if linear:
+        L = np.asarray(d["output_scale"], float)[:, None] * np.asarray(d["L"], float)
+        inits.append(numpy_helper.from_array(L.astype(np_t), "L"))
+        nodes += [
+            helper.make_node("Gemm", ["hidden", "W2", "b2"], ["y_network"], transB=1, name="linear_output"),
+            helper.make_node("Gemm", ["x_scaled", "L"], ["y_linear"], transB=1, name="linear_bypass"),
+            helper.make_node("Add", ["y_network", "y_linear"], ["y_hat"], name="residual_sum"),
+        ]
+    else:
+        nodes.append(helper.make_node("Gemm", ["hidden", "W2", "b2"], ["y_hat"], transB=1, name="linear_output"))
     graph = helper.make_graph(
         nodes,
         "narx",
@@ -140,6 +158,9 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
         "regressor_columns": spec.feature_names(in_names, out_names),
         "activation": d["activation"],
         "hidden": int(n_h),
+        "linear": bool(linear),
+        "max_lag": int(spec.max_lag),
+        "sample_columns": [[int(lag), int(j)] for lag, j in spec.sample_columns],
         "training_snr_db": snr,
         "training_snr_med_db": float(np.mean(snr)) if snr else None,
         "dtype": dtype,

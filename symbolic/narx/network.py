@@ -91,6 +91,8 @@ def _network(checked: CheckedModel, x_raw):
     n = ca.mtimes(ca.DM(a["W1"]), xs) + ca.DM(a["b1"])
     h = ca.tanh(n) if checked.activation == "tanh" else ca.exp(-n * n)
     y_s = ca.mtimes(ca.DM(a["W2"]), h) + ca.DM(a["b2"])
+    if "L" in a:  # the linear bypass of a residual network
+        y_s = y_s + ca.mtimes(ca.DM(a["L"]), xs)
     return ca.DM(a["output_offset"]) + ca.DM(a["output_scale"]) * y_s
 
 

@@ -5,7 +5,7 @@ file or as an ``.npz`` file whose arrays are the eight array fields and whose ``
 the rest as a JSON string. Every reader checks it with :func:`validate`::
 
     {
-      "format": "pgk-cosim-narx", "version": 1,
+      "format": "pgk-cosim-narx", "version": 2,                # 1 is read too (it has no "L")
       "activation": "tanh" | "rbf",
       "input_lags": [n_u ints >= 0], "input_delay": [n_u ints >= 0], "output_lags": [n_y ints >= 0],
       "input_names": [n_u str], "output_names": [n_y str],     # optional
@@ -13,14 +13,17 @@ the rest as a JSON string. Every reader checks it with :func:`validate`::
       "input_offset": [n_u], "input_scale": [n_u],             # scaled = (raw - offset) / scale, scale > 0
       "output_offset": [n_y], "output_scale": [n_y],
       "W1": [[n_x floats] x n_h], "b1": [n_h], "W2": [[n_h floats] x n_y], "b2": [n_y],
+      "L": [[n_x floats] x n_y],                               # optional: the linear bypass
       "hyperparameters": {...},                                # optional: the estimator's arguments
       "training": {"diverged": bool, "snr_db": [...], "snr_med_db": float | null, "loss_curve": [...]}
     }
 
 ``n_x`` is the regressor length of the lags (:class:`symbolic.narx.regressors.RegressorSpec`,
 whose column order the weights use) and ``n_h`` the number of hidden neurons. The network acts on
-scaled regressors, ``y_s = W2 F(W1 x_s + b1) + b2`` (eq. (5) of the 6-PGK paper), and
-``y = offset + scale * y_s``. Fields not listed here are ignored.
+scaled regressors, ``y_s = W2 F(W1 x_s + b1) + b2`` (eq. (5) of the 6-PGK paper), plus ``L x_s``
+when the linear bypass ``L`` is present (a residual structure, :mod:`symbolic.narx.simulation`), and
+``y = offset + scale * y_s``. Fields not listed here are ignored; a version-1 reader, which would
+ignore ``L``, refuses version 2.
 
 Examples
 --------
@@ -45,15 +48,20 @@ import numpy as np
 
 from symbolic.narx.regressors import RegressorSpec, as_channel_ints
 
-__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "ACTIVATIONS", "ARRAY_FIELDS", "REQUIRED_FIELDS", "ModelSchemaError",
-           "CheckedModel", "validate"]
+__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "READ_VERSIONS", "ACTIVATIONS", "ARRAY_FIELDS", "OPTIONAL_ARRAY_FIELDS",
+           "REQUIRED_FIELDS", "ModelSchemaError", "CheckedModel", "validate"]
 
 MODEL_FORMAT = "pgk-cosim-narx"
-MODEL_VERSION = 1
+#: The version written; version 2 added the optional linear bypass ``L``.
+MODEL_VERSION = 2
+#: The versions read.
+READ_VERSIONS = (1, 2)
 #: Hidden-layer functions of eq. (5): ``tanh(n)`` (HTF) and ``exp(-n**2)`` (RBF).
 ACTIVATIONS = ("tanh", "rbf")
 #: The fields stored as arrays (the ``.npz`` entries).
 ARRAY_FIELDS = ("input_offset", "input_scale", "output_offset", "output_scale", "W1", "b1", "W2", "b2")
+#: Array fields a model may have (also ``.npz`` entries when present): the linear bypass.
+OPTIONAL_ARRAY_FIELDS = ("L",)
 #: The fields the network needs; ``format`` and ``version`` come on top in a file.
 REQUIRED_FIELDS = ("activation", "input_lags", "input_delay", "output_lags") + ARRAY_FIELDS
 
@@ -74,7 +82,8 @@ class CheckedModel:
     n_hidden : int
         ``n_h``, the rows of ``W1``.
     arrays : dict of str to ndarray
-        The :data:`ARRAY_FIELDS` as float arrays of the documented shapes.
+        The :data:`ARRAY_FIELDS` (and those of :data:`OPTIONAL_ARRAY_FIELDS` present) as float
+        arrays of the documented shapes.
     """
 
     spec: RegressorSpec
@@ -111,9 +120,11 @@ def validate(model, *, source=None, header: bool = True) -> CheckedModel:
         raise ModelSchemaError(f"{where} must be a dict of weights and lags, got {type(model).__name__}")
     if (header or "format" in model) and model.get("format") != MODEL_FORMAT:
         raise ModelSchemaError(f"{where} is not a {MODEL_FORMAT} model: field 'format' is {model.get('format')!r}")
-    if (header or "version" in model) and model.get("version") != MODEL_VERSION:
+    if (header or "version" in model) and model.get("version") not in READ_VERSIONS:
         raise ModelSchemaError(f"{where}: unsupported model version {model.get('version')!r} (field 'version'), "
-                               f"expected {MODEL_VERSION}")
+                               f"expected one of {list(READ_VERSIONS)}")
+    if model.get("version") == 1 and "L" in model:
+        raise ModelSchemaError(f"{where}: field 'L' (the linear bypass) needs version 2, the file says 1")
     missing = [k for k in REQUIRED_FIELDS if k not in model]
     if missing:
         raise ModelSchemaError(f"{where} lacks the entries {missing}")
@@ -133,7 +144,7 @@ def validate(model, *, source=None, header: bool = True) -> CheckedModel:
     except ValueError as exc:
         raise ModelSchemaError(f"{where}: fields 'input_lags', 'input_delay', 'output_lags': {exc}") from None
     arrays = {}
-    for k in ARRAY_FIELDS:
+    for k in ARRAY_FIELDS + tuple(f for f in OPTIONAL_ARRAY_FIELDS if model.get(f) is not None):
         try:
             arrays[k] = np.array(model[k], dtype=float)
         except (TypeError, ValueError):
@@ -145,6 +156,8 @@ def validate(model, *, source=None, header: bool = True) -> CheckedModel:
               "output_offset": ((n_y,), f"({n_y},)"), "output_scale": ((n_y,), f"({n_y},)"),
               "W1": ((n_h, n_x), f"(n_h, {n_x})"), "b1": ((n_h,), f"({n_h},)"),
               "W2": ((n_y, n_h), f"({n_y}, {n_h})"), "b2": ((n_y,), f"({n_y},)")}
+    if "L" in arrays:
+        expect["L"] = ((n_y, n_x), f"({n_y}, {n_x})")
     for k, (shape, text) in expect.items():
         a = arrays[k]
         if a.shape != shape or (k == "W1" and n_h < 1):
