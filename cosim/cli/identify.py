@@ -80,8 +80,10 @@ def add_parser(subparsers) -> None:
     s.add_argument("--quick", action="store_true", help="a small configuration that runs in seconds")
     s.add_argument("--activations", default="tanh,rbf", help="hidden-layer types to study")
     s.add_argument("--weight-sets", type=int, default=None, help="number of initial weight sets (None: the paper's 20)")
-    s.add_argument("--scaling", choices=("envelope", "training"), default="envelope",
-                   help="min-max scaling from all trajectories (operating envelope) or the training one alone")
+    s.add_argument("--scaling", choices=("training", "envelope"), default="training",
+                   help="min-max scaling from the training trajectory alone, or from all trajectories (the operating "
+                        "envelope, test trajectories included: the earlier default, for reproducing it); Step 5 is "
+                        "reported with both")
     s.add_argument("--no-progress", action="store_true", help="no progress bars")
     s.set_defaults(func=run_study_command)
 

@@ -87,10 +87,11 @@ class StudyConfig:
         Weight magnitude counted as divergence.
     chunks : int
         Tasks per step (parallelism).
-    scaling : {"envelope", "training"}
-        Where the min-max scaling of the network's channels comes from: the operating envelope
-        (all trajectories of the study, the planned motion of the robot) or the training
-        trajectory alone. Step 5 is also run with the other choice, for comparison.
+    scaling : {"training", "envelope"}
+        Where the min-max scaling of the network's channels comes from: the training trajectory
+        alone (the default: the scaling sees no test data), or the operating envelope (all
+        trajectories of the study, the test ones included; the toolkit's earlier default, kept to
+        reproduce those results). Step 5 is also run with the other choice and reported beside.
     """
 
     activations: tuple = ("tanh", "rbf")
@@ -104,7 +105,7 @@ class StudyConfig:
     seed: int = 0
     divergence_limit: float = 1e6
     chunks: int = 2
-    scaling: str = "envelope"
+    scaling: str = "training"
 
     def __post_init__(self):
         for a in self.activations:
