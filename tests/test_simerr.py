@@ -256,3 +256,34 @@ def test_bad_simulation_error_settings_are_errors(kwargs, match):
     u, _, y = _oe_system(50, 7, 0.0)
     with pytest.raises(ValueError, match=match):
         NARX(1, 1, hidden=2, **kwargs).fit(u, y)
+
+
+def test_adaptive_back_propagation_survives_a_rate_that_diverges_without_it():
+    from _narx_data import teacher_data
+
+    U, Y = teacher_data(300)
+    kw = dict(input_lags=1, output_lags=1, hidden=4, method="bp", learning_rate=50.0, momentum=0.9, max_iter=100,
+              random_state=0)
+    assert NARX(**kw).fit(U, Y).diverged_
+    model = NARX(**kw, adaptive=True).fit(U, Y)
+    curve = np.asarray(model.loss_curve_)
+    assert not model.diverged_ and len(curve) == 100
+    assert np.all(curve[1:] <= 1.04 * curve[:-1])  # a step that raises the MSSE by more is undone
+    assert curve[-1] < 0.5 * curve[0]
+
+
+def test_nguyen_widrow_rows_have_the_documented_norm():
+    from _narx_data import teacher_data
+
+    U, Y = teacher_data(50)
+    a = NARX(1, 1, hidden=6, method="bp", max_iter=1, init="nguyen-widrow", random_state=3)
+    a._setup(U, Y, None, None, None, None)
+    W1 = a.weights_["W1"]
+    np.testing.assert_allclose(np.linalg.norm(W1, axis=1), 0.7 * 6 ** (1 / 4), rtol=1e-12)
+    b = NARX(1, 1, hidden=6, method="bp", max_iter=1, init="nguyen-widrow", random_state=3)
+    b._setup(U, Y, None, None, None, None)
+    np.testing.assert_array_equal(W1, b.weights_["W1"])
+    with pytest.raises(ValueError, match="init must be 'uniform' or 'nguyen-widrow', got 'zeros'"):
+        NARX(1, 1, method="bp", init="zeros").fit(U, Y)
+    with pytest.raises(ValueError, match="adaptive .* is for method='bp', got method='lm'"):
+        NARX(1, 1, method="lm", adaptive=True).fit(U, Y)

@@ -99,6 +99,13 @@ class NARX:
         depend on the data, in particular not on data the model is tested on.
     momentum : float
         Momentum in [0, 1) of batch back-propagation.
+    adaptive : bool
+        Batch back-propagation with an adaptive learning rate (the rule of MATLAB's ``traingdx``):
+        after a step that lowers the MSSE the rate grows by 5 %; a step that raises it by more than
+        4 % is undone, the rate shrinks by 30 % and the momentum restarts.
+    init : {"uniform", "nguyen-widrow"}
+        Initial weights: uniform in [-0.5, 0.5] (the 6-PGK paper's Step 0), or Nguyen-Widrow hidden
+        weights (MATLAB's ``initnw``, the default of the toolbox seed 001 used) with uniform output weights.
     mu : float
         Initial Levenberg-Marquardt damping, > 0.
     divergence_limit : float
@@ -161,6 +168,8 @@ class NARX:
         input_range=None,
         output_range=None,
         momentum: float = 0.0,
+        adaptive: bool = False,
+        init: str = "uniform",
         mu: float = 1e-3,
         divergence_limit: float = 1e6,
         random_state=None,
@@ -181,6 +190,8 @@ class NARX:
         self.input_range = input_range
         self.output_range = output_range
         self.momentum = momentum
+        self.adaptive = adaptive
+        self.init = init
         self.mu = mu
         self.divergence_limit = divergence_limit
         self.random_state = random_state
@@ -188,7 +199,7 @@ class NARX:
     # ------------------------------------------------------------------ parameters
     _PARAMS = ("input_lags", "output_lags", "input_delay", "hidden", "activation", "method", "learning_rate",
                "max_iter", "training", "linear", "horizon", "alpha", "scaling", "input_range", "output_range",
-               "momentum", "mu", "divergence_limit", "random_state")
+               "momentum", "adaptive", "init", "mu", "divergence_limit", "random_state")
 
     def get_params(self, deep: bool = True) -> dict:
         """The constructor arguments (scikit-learn contract)."""
@@ -236,6 +247,12 @@ class NARX:
             raise ValueError(f"max_iter must be an int >= 1 or None, got {self.max_iter!r}")
         if not 0.0 <= self.momentum < 1.0:
             raise ValueError(f"momentum must be in [0, 1), got {self.momentum!r}")
+        if self.adaptive not in (True, False):
+            raise ValueError(f"adaptive must be True or False, got {self.adaptive!r}")
+        if self.adaptive and self.method != "bp":
+            raise ValueError(f"adaptive (learning rate) is for method='bp', got method={self.method!r}")
+        if self.init not in ("uniform", "nguyen-widrow"):
+            raise ValueError(f"init must be 'uniform' or 'nguyen-widrow', got {self.init!r}")
         if not self.mu > 0:
             raise ValueError(f"mu must be > 0, got {self.mu!r}")
         if not self.divergence_limit > 0:
@@ -272,7 +289,10 @@ class NARX:
         self.output_units_ = _names(output_units, n_out, None, "output_units")
         self.input_offset_, self.input_scale_ = _fit_scaling(U, self.scaling, self.input_range, "input_range")
         self.output_offset_, self.output_scale_ = _fit_scaling(Y, self.scaling, self.output_range, "output_range")
-        self.weights_ = fann.init_weights(spec.n_features, int(self.hidden), n_out, self.random_state)
+        if self.init == "nguyen-widrow":
+            self.weights_ = _nguyen_widrow(spec.n_features, int(self.hidden), n_out, self.random_state)
+        else:
+            self.weights_ = fann.init_weights(spec.n_features, int(self.hidden), n_out, self.random_state)
         if self.linear_:
             self.weights_["L"] = np.zeros((n_out, spec.n_features))
         self.n_features_in_ = n_in
@@ -508,14 +528,22 @@ class NARX:
             current = loss(r)
             if self.method == "bp":
                 velocity = np.zeros_like(theta)
+                rate = self.learning_rate_
                 for _ in range(self._iterations()):
                     if not np.isfinite(current) or np.abs(theta).max() > limit:
                         break
                     grad = J.T @ r / n_rows
-                    velocity = self.momentum * velocity - self.learning_rate_ * grad
-                    theta = theta + velocity
-                    r, J = self._residuals(theta, Us, Ys, True)
-                    current = loss(r)
+                    step = self.momentum * velocity - rate * grad
+                    r_new, J_new = self._residuals(theta + step, Us, Ys, True)
+                    new = loss(r_new)
+                    if self.adaptive and not new <= 1.04 * current:  # traingdx: undo, slow down, drop momentum
+                        rate *= 0.7
+                        velocity = np.zeros_like(theta)
+                        self.loss_curve_.append(current)
+                        continue
+                    if self.adaptive and new < current:
+                        rate *= 1.05
+                    theta, velocity, r, J, current = theta + step, step, r_new, J_new, new
                     self.loss_curve_.append(current)
             else:
                 mu = float(self.mu)
@@ -743,6 +771,18 @@ class NARX:
         else:
             raise ValueError(f"model file must end in .json or .npz, got {path.name!r}")
         return cls.from_dict(d, source=path)
+
+
+def _nguyen_widrow(n_x: int, n_h: int, n_y: int, seed) -> dict:
+    """Nguyen-Widrow initial weights for inputs in [-1, 1]: hidden rows of norm ``0.7 n_h^(1/n_x)`` with spread
+    biases, output weights uniform in [-0.5, 0.5]; reproducible from ``seed``."""
+    w = fann.init_weights(n_x, n_h, n_y, seed)
+    rng = np.random.default_rng(seed)
+    beta = 0.7 * n_h ** (1.0 / n_x)
+    W1 = rng.uniform(-1.0, 1.0, (n_h, n_x))
+    w["W1"] = beta * W1 / np.linalg.norm(W1, axis=1, keepdims=True)
+    w["b1"] = beta * np.linspace(-1.0, 1.0, n_h) * (np.sign(w["W1"][:, 0]) if n_h > 1 else 0.0)
+    return w
 
 
 def _jsonable(v) -> bool:
