@@ -56,9 +56,10 @@ def test_the_network_has_the_structure_of_fig_8_and_table_2(result):
     assert model.spec_.input_columns == [(0, 0), (1, 0), (2, 0), (0, 1), (1, 1), (2, 1)]
     assert model.spec_.output_columns == [(0, 1), (1, 1)]
     assert len(model.loss_curve_) == 100  # 100 back-propagation iterations
-    # the MSSE converges as in Fig. 10 (momentum makes the first iterations non-monotone)
-    assert model.loss_curve_[-1] < 0.25 * model.loss_curve_[0]
-    assert np.all(np.diff(model.loss_curve_[50:]) < 0)
+    # the MSSE converges as in Fig. 10; the adaptive rule (traingdx) keeps a step that raises it by at most 4 %
+    curve = np.asarray(model.loss_curve_)
+    assert curve[-1] < 0.25 * curve[0] and curve[-1] < curve[50]
+    assert np.all(curve[1:] <= 1.04 * curve[:-1])
 
 
 def test_validation_error_is_within_the_documented_bound(result):

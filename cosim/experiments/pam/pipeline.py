@@ -329,7 +329,11 @@ class PAMIdentification:
         return out
 
 
-_HYPER = {"bp": {"learning_rate": 0.5, "momentum": 0.5}, "lm": {"learning_rate": 0.5, "momentum": 0.0}}
+#: bp: MATLAB's traingdx rule (adaptive rate from 0.02, momentum 0.9) from Nguyen-Widrow weights, the angles
+#: entering in degrees and the force in newtons, unscaled (benchmarks/bench_pam_bp.py measures the choices)
+_HYPER = {"bp": {"learning_rate": 0.02, "momentum": 0.9, "adaptive": True, "init": "nguyen-widrow",
+                 "input_range": [(-np.pi / 180, np.pi / 180)] * 2 + [(-1.0, 1.0)]},
+          "lm": {"learning_rate": 0.5, "momentum": 0.0}}
 
 
 def _fit(method: str, seed: int, Z, U, max_iter: int, hidden: int) -> NARX:
@@ -348,8 +352,9 @@ def identify(experiment: PAMExperiment, *, method: str = "bp", restarts: int = 5
     ----------
     experiment : PAMExperiment
     method : {"bp", "lm"}
-        ``"bp"``: batch back-propagation (gradient descent on the MSSE, learning rate 0.5,
-        momentum 0.5), the paper's method; ``"lm"``: Levenberg-Marquardt.
+        ``"bp"``: batch back-propagation (gradient descent on the MSSE with MATLAB's adaptive
+        rate and momentum 0.9, Nguyen-Widrow initial weights, inputs in deg and N), the paper's
+        method; ``"lm"``: Levenberg-Marquardt.
     restarts : int
         Initial weight sets tried (seeds ``seed .. seed + restarts - 1``, uniform in
         [-0.5, 0.5]); the one with the lowest *training* MSSE is kept, never chosen on validation.
@@ -486,7 +491,8 @@ def _markdown(result: PAMIdentification, experiment: PAMExperiment | None) -> st
     noise_txt = ("off" if noise is None else
                  f"angle {noise['angle_rad']:g} rad, force {noise['force_N']:g} N (std)") if meta else "unknown"
     train_loss = result.model.loss_curve_[-1]
-    method_name = {"bp": "batch back-propagation (lr 0.5, momentum 0.5)", "lm": "Levenberg-Marquardt"}[result.method]
+    method_name = {"bp": "batch back-propagation (adaptive rate from 0.02, momentum 0.9, Nguyen-Widrow init)",
+                   "lm": "Levenberg-Marquardt"}[result.method]
     lines = [
         "# Inverse MIMO NARX11 model of the 2-axis PAM arm (seed 001)",
         "",
