@@ -200,3 +200,29 @@ def test_identify_fmu_needs_a_sample_period(tmp_path):
         run(["identify", data, "--inputs", "u1,u2", "--outputs", "y1,y2", "--hidden", "3", "--max-iter", "3",
              "--fmu", "--out", tmp_path / "o"])
     assert not (tmp_path / "o").exists()
+
+
+def test_parallel_training_defaults_and_flags(csv_file, tmp_path):
+    path, _, _ = csv_file
+    common = ["identify", path, "--inputs", "u1,u2", "--outputs", "y1,y2", "--hidden", "3", "--max-iter", "20",
+              "--train-range", ":300", "--validate-range", "300:"]
+    assert run(common + ["--training", "parallel", "--out", tmp_path / "a"]) == 0
+    model = NARX.load(tmp_path / "a" / "model.json")
+    hp = model.get_params()
+    assert (hp["method"], hp["horizon"], hp["linear"]) == ("lbfgs", "auto", True) and "L" in model.weights_
+    assert identify.PARALLEL_DEFAULTS == {"method": "lbfgs", "horizon": "auto"}
+    report = (tmp_path / "a" / "report.md").read_text()
+    assert "linear ARX bypass" in report and "Simulation-error stages" in report
+    assert run(common + ["--training", "parallel", "--horizon", "full", "--no-linear", "--input-range=-3:3",
+                         "--output-range=-2:2,-1:1", "--out", tmp_path / "b"]) == 0
+    model = NARX.load(tmp_path / "b" / "model.json")
+    assert model.get_params()["horizon"] is None and "L" not in model.weights_
+    np.testing.assert_array_equal(model.input_scale_, [3.0, 3.0])
+    np.testing.assert_array_equal(model.output_offset_, [0.0, 0.0])
+    np.testing.assert_array_equal(model.output_scale_, [2.0, 1.0])
+    assert "declared ranges for the inputs and outputs" in (tmp_path / "b" / "report.md").read_text()
+    with pytest.raises(ValueError, match="--input-range must look like lo:hi or lo:hi,lo:hi,.., got '1'"):
+        run(common + ["--input-range", "1", "--out", tmp_path / "c"])
+    with pytest.raises(ValueError, match="--horizon must be an int, 'auto' or 'full', got 'long'"):
+        run(common + ["--training", "parallel", "--horizon", "long", "--out", tmp_path / "c"])
+    assert not (tmp_path / "c").exists()

@@ -45,7 +45,8 @@ def add_parser(subparsers) -> None:
                         "'full' (one free run over the record); None: the default of --training parallel")
     p.add_argument("--alpha", type=float, default=0.0, help="L2 regularisation of lbfgs/adam training")
     p.add_argument("--input-range", default=None,
-                   help="declared ranges of the inputs, lo:hi or lo:hi,lo:hi,.. (raw units), scaled to [-1, 1] "
+                   help="declared ranges of the inputs, lo:hi or lo:hi,lo:hi,.. (raw units; --input-range=-1:1 for a "
+                        "negative low end), scaled to [-1, 1] "
                         "instead of fitting the training data")
     p.add_argument("--output-range", default=None, help="declared ranges of the outputs, as --input-range")
     p.add_argument("--learning-rate", type=float, default=None,

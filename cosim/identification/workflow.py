@@ -268,13 +268,22 @@ def _report(data: Path, model: NARX, ranges, scores, parity, units, fmus_built, 
     spec = model.spec_
     ins, outs = list(model.input_names_), list(model.output_names_)
     tr, va = ranges["training"], ranges.get("validation")
+    structure = " plus a linear ARX bypass initialised by least squares" if "L" in model.weights_ else ""
+    declared = [n for n, r in (("inputs", model.input_range), ("outputs", model.output_range)) if r is not None]
+    scaling = (f"Scaling: declared ranges for the {' and '.join(declared)}, the rest fitted on the training range."
+               if declared else f"Scaling: {model.scaling}, fitted on the training range.")
+    stages = getattr(model, "horizons_", None) or []
+    if stages:
+        scaling += " Simulation-error stages (horizon in samples, iterations, seconds): " + ", ".join(
+            f"{s['horizon']} / {s['iterations']} / {s['seconds']:.1f}" for s in stages) + "."
     lines = [
         f"# NARX identification of `{data.name}`", "",
         f"Network: {spec.n_features} regressor inputs, {model.weights_['W1'].shape[0]} "
         f"{'tanh' if model.activation == 'tanh' else 'RBF'} hidden neurons, {len(outs)} linear outputs "
-        f"({model.n_weights_} weights). Method: {model.method} ({model.training}). Inputs: "
+        f"({model.n_weights_} weights){structure}. Method: {model.method} ({model.training}). Inputs: "
         f"{', '.join(ins)} (lags {spec.input_lags}, first lag {spec.input_delay}); outputs: "
         f"{', '.join(outs)} (lags {spec.output_lags}). Regressor: {', '.join(spec.feature_names(ins, outs))}.", "",
+        scaling, "",
         f"Training samples {tr.start}:{tr.stop}" + (f", validation samples {va.start}:{va.stop}" if va else
                                                     ", no validation range given") + ".", "",
     ]
