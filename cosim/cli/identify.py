@@ -31,6 +31,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--input-lags", default="1", help="lags per input channel: N or N1,N2,..")
     p.add_argument("--output-lags", default="1", help="lags per output channel: N or N1,N2,..")
     p.add_argument("--input-delay", default="1", help="first input lag: 1 as eq. (7), 0 to use u(k); N or list")
+    p.add_argument("--model", choices=("narx", "ss"), default=None,
+                   help="narx: the NARX network of eqs. (5), (7); ss: a neural state-space model (residual RNN) whose "
+                        "linear core is the ARX model of the lags, balanced, with --hidden tanh units per residual "
+                        "(None: ss for --training parallel, narx otherwise)")
     p.add_argument("--hidden", type=int, default=5, help="hidden neurons n_h")
     p.add_argument("--activation", choices=("tanh", "rbf"), default="tanh", help="hidden-layer function")
     p.add_argument("--method", choices=("online", "bp", "lm", "lbfgs", "adam"), default=None,
@@ -43,7 +47,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--horizon", default=None,
                    help="parallel training by lbfgs/adam: segment length in samples, 'auto' (growing horizons) or "
                         "'full' (one free run over the record); None: the default of --training parallel")
-    p.add_argument("--alpha", type=float, default=0.0, help="L2 regularisation of lbfgs/adam training")
+    p.add_argument("--alpha", type=float, default=None,
+                   help="L2 regularisation of lbfgs/adam training (None: 0 for narx, 1e-6 for ss)")
     p.add_argument("--input-range", default=None,
                    help="declared ranges of the inputs, lo:hi or lo:hi,lo:hi,.. (raw units; --input-range=-1:1 for a "
                         "negative low end), scaled to [-1, 1] "
@@ -115,8 +120,8 @@ def _ranges(text, name: str):
     return pairs[0] if len(pairs) == 1 else pairs
 
 
-#: What ``--training parallel`` uses when --method and --horizon are not given (benchmarks/bench_simerr.py).
-PARALLEL_DEFAULTS = {"method": "lbfgs", "horizon": "auto"}
+#: What ``--training parallel`` uses when --model, --method and --horizon are not given (benchmarks/bench_simerr.py).
+PARALLEL_DEFAULTS = {"model": "ss", "method": "lbfgs", "horizon": "auto"}
 
 
 def _horizon(text, training: str, method: str):
@@ -133,25 +138,46 @@ def _horizon(text, training: str, method: str):
 def run_identify(args) -> int:
     """``cosim identify``: :func:`cosim.identification.workflow.identify` with the estimator of the arguments."""
     from cosim.identification.narx import NARX
-    from cosim.identification.workflow import fmu_name, identify
 
     method = args.method
     if method is None:
         method = PARALLEL_DEFAULTS["method"] if args.training == "parallel" else "lm"
+    kind = args.model or (PARALLEL_DEFAULTS["model"] if args.training == "parallel" else "narx")
+    ranges = dict(input_range=_ranges(args.input_range, "--input-range"),
+                  output_range=_ranges(args.output_range, "--output-range"))
+    if kind == "ss":
+        from cosim.identification.statespace import NeuralStateSpace
+
+        if args.training != "parallel":
+            raise ValueError("--model ss trains on the free run: use --training parallel")
+        if args.linear is not None or args.horizon is not None:
+            raise ValueError("--linear and --horizon are NARX options; --model ss has a linear core and trains on "
+                             "the whole record")
+        estimator = NeuralStateSpace(
+            input_lags=_ints(args.input_lags, "--input-lags"), output_lags=_ints(args.output_lags, "--output-lags"),
+            input_delay=_ints(args.input_delay, "--input-delay"), hidden=args.hidden, method=method,
+            max_iter=args.max_iter, learning_rate=args.learning_rate,
+            **({} if args.alpha is None else {"alpha": args.alpha}), **ranges, random_state=args.seed)
+        return _run(args, estimator)
     estimator = NARX(
         input_lags=_ints(args.input_lags, "--input-lags"), output_lags=_ints(args.output_lags, "--output-lags"),
         input_delay=_ints(args.input_delay, "--input-delay"), hidden=args.hidden, activation=args.activation,
         method=method, training=args.training, learning_rate=args.learning_rate, max_iter=args.max_iter,
-        linear=args.linear, horizon=_horizon(args.horizon, args.training, method), alpha=args.alpha,
-        input_range=_ranges(args.input_range, "--input-range"), output_range=_ranges(args.output_range,
-                                                                                  "--output-range"),
-        random_state=args.seed,
+        linear=args.linear, horizon=_horizon(args.horizon, args.training, method),
+        alpha=0.0 if args.alpha is None else args.alpha, **ranges, random_state=args.seed,
     )
+    return _run(args, estimator)
+
+
+def _run(args, estimator) -> int:
+    from cosim.identification.workflow import fmu_name, identify
+
     res = identify(args.data, _names(args.inputs), _names(args.outputs), args.out, estimator=estimator,
                    train_range=args.train_range, validate_range=args.validate_range, time_column=args.time_column,
                    fmu=args.fmu, sample_period=args.sample_period)
     last = res.scores[res.last_range]
-    fmu_note = f", NARX_{fmu_name(args.data.stem)}_fmi2/3.fmu" if args.fmu else ""
+    prefix = "NARX" if hasattr(res.model, "weights_") else "NSS"
+    fmu_note = f", {prefix}_{fmu_name(args.data.stem)}_fmi2/3.fmu" if args.fmu else ""
     print(f"wrote {args.out}/model.json, model.npz, model.onnx, model_float64.onnx{fmu_note}, report.md; "
           f"{res.last_range} SNR_med one-step {last['one_step'].snr_med_db:.2f} dB, free-run "
           f"{last['free_run'].snr_med_db:.2f} dB")

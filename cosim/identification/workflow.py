@@ -239,6 +239,10 @@ def identify(data, inputs, outputs, out, *, estimator: NARX | None = None, train
                            "another method; nothing was written")
     scores = {name: model.score(U[sl], Y[sl]) for name, sl in ranges.items()}
     last = list(ranges)[-1]
+    from cosim.identification.statespace import NeuralStateSpace
+
+    if isinstance(model, NeuralStateSpace):
+        return _identify_state_space(data, model, U, Y, ranges, scores, units, out, fmu, period)
     with atomic_output_dir(out) as tmp:
         model.save(tmp / "model.json")
         model.save(tmp / "model.npz")
@@ -259,6 +263,59 @@ def identify(data, inputs, outputs, out, *, estimator: NARX | None = None, train
             fmus_built = build_narx_fmus(model.to_dict(), fmu_name(data.stem), period, out_dir=tmp)
         report = _report(data, model, ranges, scores, parity, units, fmus_built, period)
         (tmp / "report.md").write_text(report, encoding="utf-8")
+        files = tuple(sorted(p.name for p in tmp.iterdir()))
+    out = Path(out)
+    return IdentifyResult(model, ranges, scores, parity, tuple(out / f for f in files))
+
+
+def _identify_state_space(data, model, U, Y, ranges, scores, units, out, fmu, period) -> IdentifyResult:
+    """The files of a :class:`cosim.identification.statespace.NeuralStateSpace`: model, ONNX (checked by a free
+    run from its metadata against the numpy model), optional ``NSS_<stem>`` FMUs, report."""
+    from cosim.identification.statespace import export_onnx_ss, onnx_free_run_ss, ss_fmu_model
+
+    last = list(ranges)[-1]
+    sl = ranges[last]
+    with atomic_output_dir(out) as tmp:
+        model.save(tmp / "model.json")
+        model.save(tmp / "model.npz")
+        ref = model.predict(U[sl], Y[sl])
+        parity = {}
+        for fname, dtype in (("model.onnx", "float32"), ("model_float64.onnx", "float64")):
+            export_onnx_ss(model, tmp / fname, dtype=dtype)
+            got = onnx_free_run_ss(tmp / fname, U[sl], Y[sl])
+            parity[fname] = float(np.max(np.abs(got - ref)) / max(np.max(np.abs(ref)), 1e-300))
+        fmus_built = {}
+        if fmu:
+            from fmus.build import build_fmus
+
+            fmus_built = build_fmus(ss_fmu_model(model.to_dict(), fmu_name(data.stem), period), (2, 3), tmp)
+        spec = model.spec_
+        ins, outs = list(model.input_names_), list(model.output_names_)
+        tr, va = ranges["training"], ranges.get("validation")
+        lines = [f"# Neural state-space identification of `{data.name}`", "",
+                 f"Model: a residual RNN, {model.nx_} states, a linear core from least-squares ARX (input lags "
+                 f"{spec.input_lags}, first lag {spec.input_delay}, output lags {spec.output_lags}) in balanced "
+                 f"form, and {model.hidden} tanh units in each of the state and output residuals "
+                 f"({model.n_weights_} weights). Trained by {model.method} on the free-run error of the training "
+                 f"range ({len(model.loss_curve_) - 1} iterations), its initial state optimised. Inputs: "
+                 f"{', '.join(ins)}; outputs: {', '.join(outs)}.", "",
+                 f"Training samples {tr.start}:{tr.stop}" + (f", validation samples {va.start}:{va.stop}" if va else
+                                                             ", no validation range given") + ". Each range is "
+                 f"simulated from the state of its first {spec.max_lag} measured samples; the model has no "
+                 "one-step predictor, so both columns show the free run.", ""]
+        for name, sc in scores.items():
+            lines += [f"## {name.capitalize()} range: free run", "",
+                      side_by_side(sc["one_step"], sc["free_run"], [units.get(c, "") for c in outs]), ""]
+        lines += ["## Exported files", "",
+                  "- `model.json`, `model.npz`: the state-space model (schema in `symbolic.narx.statespace`).",
+                  "- `model.onnx` (float32) and `model_float64.onnx`: `(u, state) -> (y_hat, state_next)`, run "
+                  f"in free run by onnxruntime from their metadata on the {last} range; max relative deviation "
+                  f"from the numpy model: float32 {parity['model.onnx']:.2e}, float64 "
+                  f"{parity['model_float64.onnx']:.2e}.", ""]
+        if fmus_built:
+            lines += [f"- {', '.join(f'`{p.name}`' for p in fmus_built.values())}: the model as generated C in "
+                      f"FMI 2.0 / 3.0 co-simulation FMUs, sample period {period:g} s, the state as FMU state.", ""]
+        (tmp / "report.md").write_text("\n".join(lines), encoding="utf-8")
         files = tuple(sorted(p.name for p in tmp.iterdir()))
     out = Path(out)
     return IdentifyResult(model, ranges, scores, parity, tuple(out / f for f in files))
