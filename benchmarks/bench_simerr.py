@@ -16,8 +16,9 @@ Compared in the same run:
 * the previous parallel training (``--training parallel --method lm``: numpy forward sensitivities,
   per-sample Python loops), ``--old-parallel-iters`` iterations only (its full 100 take minutes per
   iteration pass; the time per iteration is reported and the 100-iteration time extrapolated);
-* ``--training parallel`` with its defaults (L-BFGS on generated C, linear ARX bypass, growing horizons),
-  and the variants given by ``--variants``;
+* ``--training parallel`` with its defaults (the neural state-space model: the balanced ARX core plus tanh
+  residuals, L-BFGS on the whole free run through generated C), the NARX network with the linear ARX bypass
+  and growing horizons (``--model narx``), and the variants given by ``--variants``;
 * jax-sysid's residual RNN (``peer_jax_sysid.py``) when ``--peer-python`` names a Python that has it.
 
 Prints a table of free-run RMSE, the ratio to the best peer (or to the default parallel model when
@@ -129,7 +130,13 @@ def run_ours(label, estimator, csv, data, out_root):
     pred = model.predict(data["u"][c:d, None], y_test[:, None], "free-run")[:, 0]
     k0 = model.max_lag_
     rmse = float(np.sqrt(np.mean((pred - y_test[k0:]) ** 2)))
-    onnx_pred = onnx_free_run(out_root / label.replace(" ", "_") / "model_float64.onnx", data["u"][c:d], y_test)[:, 0]
+    onnx_path = out_root / label.replace(" ", "_") / "model_float64.onnx"
+    if hasattr(model, "weights_"):
+        onnx_pred = onnx_free_run(onnx_path, data["u"][c:d], y_test)[:, 0]
+    else:
+        from cosim.identification.statespace import onnx_free_run_ss
+
+        onnx_pred = onnx_free_run_ss(onnx_path, data["u"][c:d, None], y_test[:, None])[:, 0]
     onnx_rmse = float(np.sqrt(np.mean((onnx_pred - y_test[k0:]) ** 2)))
     extra = ""
     if getattr(model, "horizons_", None):
@@ -142,10 +149,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--peer-python", default=None, help="a Python with jax-sysid (not a project dependency)")
     ap.add_argument("--peer-lbfgs", type=int, default=2000, help="L-BFGS iterations of the peer")
+    ap.add_argument("--peer-json", default=None,
+                    help="the JSON line peer_jax_sysid.py printed on the same data (instead of running it here)")
     ap.add_argument("--old-parallel-iters", type=int, default=2,
                     help="iterations of the previous parallel LM (0: skip it)")
-    ap.add_argument("--variants", default="full,no-linear",
-                    help="extra --training parallel variants: full (one free run, no curriculum), no-linear, adam")
+    ap.add_argument("--variants", default="",
+                    help="extra NARX --training parallel variants: full (one free run, no curriculum), no-linear, "
+                         "adam")
     ap.add_argument("--seed", type=int, default=0, help="seed of the data set")
     ap.add_argument("--repeats", type=int, default=5, help="repeats of the per-evaluation timing")
     args = ap.parse_args()
@@ -162,7 +172,10 @@ def main() -> None:
         npz = tmp / "silverbox_like.npz"
         np.savez(npz, u=data["u"], y=data["y"], train=np.array(data["train"]), test=np.array(data["test"]))
         peer = None
-        if args.peer_python:
+        if args.peer_json:
+            peer = json.loads(Path(args.peer_json).read_text().strip().splitlines()[-1])
+            peer["iterations"], peer["onnx_rmse"], peer["note"] = args.peer_lbfgs, float("nan"), "x0 by learn_x0"
+        elif args.peer_python:
             proc = subprocess.run([args.peer_python, str(Path(__file__).with_name("peer_jax_sysid.py")), str(npz),
                                    "--nx", "10", "--lbfgs", str(args.peer_lbfgs)],
                                   capture_output=True, text=True)
@@ -172,7 +185,11 @@ def main() -> None:
             else:
                 print(f"peer failed: {proc.stderr[-2000:]}", file=sys.stderr)
         out_root = tmp / "out"
-        rows.append(run_ours("parallel (default: lbfgs, linear bypass, horizon auto)",
+        from cosim.identification.statespace import NeuralStateSpace
+
+        rows.append(run_ours("parallel (default: --model ss, lbfgs)", NeuralStateSpace(**LAGS, method="lbfgs"), csv,
+                             data, out_root))
+        rows.append(run_ours("parallel --model narx (lbfgs, linear bypass, horizon auto)",
                              NARX(**LAGS, training="parallel", method="lbfgs", horizon="auto"), csv, data, out_root))
         variants = {"full": dict(horizon=None), "no-linear": dict(horizon="auto", linear=False),
                     "adam": dict(method="adam", horizon="auto")}

@@ -206,14 +206,26 @@ def test_parallel_training_defaults_and_flags(csv_file, tmp_path):
     path, _, _ = csv_file
     common = ["identify", path, "--inputs", "u1,u2", "--outputs", "y1,y2", "--hidden", "3", "--max-iter", "20",
               "--train-range", ":300", "--validate-range", "300:"]
-    assert run(common + ["--training", "parallel", "--out", tmp_path / "a"]) == 0
+    from cosim.identification.statespace import NeuralStateSpace
+
+    # the default of --training parallel: the neural state-space model (benchmarks/bench_simerr.py)
+    assert identify.PARALLEL_DEFAULTS == {"model": "ss", "method": "lbfgs", "horizon": "auto"}
+    assert run(common + ["--training", "parallel", "--out", tmp_path / "s"]) == 0
+    ss = NeuralStateSpace.load(tmp_path / "s" / "model.json")
+    assert ss.get_params()["method"] == "lbfgs" and ss.nx_ == 2
+    assert "Neural state-space identification" in (tmp_path / "s" / "report.md").read_text()
+    assert run(common + ["--training", "parallel", "--model", "narx", "--out", tmp_path / "a"]) == 0
     model = NARX.load(tmp_path / "a" / "model.json")
     hp = model.get_params()
     assert (hp["method"], hp["horizon"], hp["linear"]) == ("lbfgs", "auto", True) and "L" in model.weights_
-    assert identify.PARALLEL_DEFAULTS == {"method": "lbfgs", "horizon": "auto"}
     report = (tmp_path / "a" / "report.md").read_text()
     assert "linear ARX bypass" in report and "Simulation-error stages" in report
-    assert run(common + ["--training", "parallel", "--horizon", "full", "--no-linear", "--input-range=-3:3",
+    with pytest.raises(ValueError, match="--model ss trains on the free run: use --training parallel"):
+        run(common + ["--model", "ss", "--out", tmp_path / "c"])
+    with pytest.raises(ValueError, match="--linear and --horizon are NARX options"):
+        run(common + ["--training", "parallel", "--horizon", "10", "--out", tmp_path / "c"])
+    assert run(common + ["--training", "parallel", "--model", "narx", "--horizon", "full", "--no-linear",
+                         "--input-range=-3:3",
                          "--output-range=-2:2,-1:1", "--out", tmp_path / "b"]) == 0
     model = NARX.load(tmp_path / "b" / "model.json")
     assert model.get_params()["horizon"] is None and "L" not in model.weights_
@@ -224,5 +236,5 @@ def test_parallel_training_defaults_and_flags(csv_file, tmp_path):
     with pytest.raises(ValueError, match="--input-range must look like lo:hi or lo:hi,lo:hi,.., got '1'"):
         run(common + ["--input-range", "1", "--out", tmp_path / "c"])
     with pytest.raises(ValueError, match="--horizon must be an int, 'auto' or 'full', got 'long'"):
-        run(common + ["--training", "parallel", "--horizon", "long", "--out", tmp_path / "c"])
+        run(common + ["--training", "parallel", "--model", "narx", "--horizon", "long", "--out", tmp_path / "c"])
     assert not (tmp_path / "c").exists()
