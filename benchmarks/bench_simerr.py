@@ -93,6 +93,16 @@ def micro(data, repeats: int) -> None:
         problem.loss_grad(theta)
         times.append(time.perf_counter() - t0)
     n = problem.n_samples
+    from cosim.identification.statespace import _FreeRun
+
+    nx, n_h = 10, LAGS["hidden"]
+    ss = _FreeRun(nx, 1, 1, n_h, Us, Ys, net.spec_.max_lag, 0.0)
+    theta_ss = 0.01 * np.random.default_rng(0).standard_normal(ss._call.in_sizes[0])  # [weights, x0]
+    ss_times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        ss.loss_grad(theta_ss)
+        ss_times.append(time.perf_counter() - t0)
     part = 2000
     k0 = net.spec_.max_lag
     Xu = net.spec_.build_input_part(Us[: part + k0])
@@ -105,13 +115,15 @@ def micro(data, repeats: int) -> None:
         fann.freerun_batch({k: v[None] for k, v in net.weights_.items()}, Xu, Ys[:k0], net.spec_.output_columns,
                            "tanh")
         trial.append(time.perf_counter() - t0)
-    print(f"
-one evaluation over the {n} training samples (lags 10/10, 10 tanh, linear bypass; {net.n_weights_} "
+    print(f"\none evaluation over the {n} training samples (lags 10/10, 10 tanh, linear bypass; {net.n_weights_} "
           f"parameters), median of {repeats}; generated C built and loaded in {build:.1f} s\n")
     print("| pass | s per record | us per sample |")
     print("|---|---:|---:|")
     med = statistics.median(times)
-    print(f"| free-run loss + gradient, generated C (reverse mode) | {med:.3f} | {1e6 * med / n:.2f} |")
+    print(f"| NARX free-run loss + gradient, generated C (reverse mode) | {med:.3f} | {1e6 * med / n:.2f} |")
+    med = statistics.median(ss_times)
+    print(f"| state-space (nx 10, 10 + 10 tanh) free-run loss + gradient, generated C | {med:.3f} | "
+          f"{1e6 * med / n:.2f} |")
     for name, ts in (("previous: forward-sensitivity Jacobian (numpy, per sample)", old),
                      ("previous: trial free run (numpy, per sample)", trial)):
         per = statistics.median(ts) / part
@@ -158,10 +170,13 @@ def main() -> None:
                          "adam")
     ap.add_argument("--seed", type=int, default=0, help="seed of the data set")
     ap.add_argument("--repeats", type=int, default=5, help="repeats of the per-evaluation timing")
+    ap.add_argument("--only-timing", action="store_true", help="only the per-evaluation timing, no training")
     args = ap.parse_args()
 
     data = silverbox_like.make(args.seed)
     micro(data, args.repeats)
+    if args.only_timing:
+        return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
