@@ -157,3 +157,4 @@ def test_bad_settings_are_errors(kwargs, match):
     U, y = _system(50, 6)
     with pytest.raises(ValueError, match=match):
         NeuralStateSpace(1, 1, **kwargs).fit(U, y)
+

@@ -135,6 +135,9 @@ class NeuralStateSpace:
         X, T = spec.build(Us, Ys)
         coef, *_ = np.linalg.lstsq(np.hstack([X, np.ones((len(X), 1))]), T, rcond=None)
         A, B, C, D, M = arx_state_space(spec, coef[:-1].T)
+        radius = float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
+        if radius >= 1.0:  # an unstable least-squares core would blow the first free run up: start it stable
+            A = A * (0.98 / radius)
         nx, n_h, k0 = A.shape[0], int(self.hidden), spec.max_lag
         rng = np.random.default_rng(self.random_state)
         p = {"A": A, "B": B, "C": C, "D": D, "c": coef[-1]}
