@@ -287,3 +287,13 @@ def test_nguyen_widrow_rows_have_the_documented_norm():
         NARX(1, 1, method="bp", init="zeros").fit(U, Y)
     with pytest.raises(ValueError, match="adaptive .* is for method='bp', got method='lm'"):
         NARX(1, 1, method="lm", adaptive=True).fit(U, Y)
+
+
+def test_default_learning_rate_serves_the_streaming_learner():
+    from cosim.identification.online import OnlineLearner
+
+    est = NARX(1, 1, hidden=2, method="online", scaling="none", random_state=0)
+    assert est.learning_rate is None and est.learning_rate_ == 0.25
+    learner = OnlineLearner(est, 1, 1)
+    assert learner._rate == 0.25
+    assert NARX(1, 1, method="adam").learning_rate_ == 1e-3

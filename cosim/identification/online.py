@@ -137,7 +137,7 @@ class OnlineLearner:
         self._shape = (n_x, n_h, n_y)
         self.diverged = state["diverged"]
         self._diverged_here = False
-        self._rate = float(estimator.learning_rate)
+        self._rate = float(estimator.learning_rate_)
         n_s = n_u + n_y
         stream = compile_online_stream(spec, n_h, estimator.activation)
         self._n_w = stream.in_sizes[0]
