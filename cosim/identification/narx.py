@@ -130,6 +130,11 @@ class NARX:
     training_snr_ : ndarray
         SNR per output channel on the training data (dB): on-line, of the estimates made
         before each update; batch, of the one-step prediction after training.
+    linear_, learning_rate_ : bool, float
+        The bypass and the step in use (the arguments, or their defaults).
+    horizons_ : list of dict
+        L-BFGS / Adam: per stage, the ``horizon`` simulated (samples), ``iterations``,
+        ``evaluations``, ``seconds`` and the final ``loss``.
 
     Examples
     --------
