@@ -133,10 +133,10 @@ def micro(data, repeats: int) -> None:
 def run_ours(label, estimator, csv, data, out_root):
     a, b = data["train"]
     c, d = data["test"]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = identify(csv, ["u"], ["y"], out_root / label.replace(" ", "_"), estimator=estimator,
                    train_range=f"{a}:{b}", validate_range=f"{c}:{d}")
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     model = res.model
     y_test = data["y"][c:d]
     pred = model.predict(data["u"][c:d, None], y_test[:, None], "free-run")[:, 0]
@@ -153,7 +153,7 @@ def run_ours(label, estimator, csv, data, out_root):
     extra = ""
     if getattr(model, "horizons_", None):
         extra = "horizons " + "/".join(str(h["horizon"]) for h in model.horizons_)
-    return {"method": label, "test_rmse": rmse, "onnx_rmse": onnx_rmse, "seconds": seconds,
+    return {"method": label, "test_rmse": rmse, "onnx_rmse": onnx_rmse, "seconds": seconds, "cpu": cpu,
             "iterations": len(model.loss_curve_), "note": extra}
 
 
@@ -187,10 +187,7 @@ def main() -> None:
         npz = tmp / "silverbox_like.npz"
         np.savez(npz, u=data["u"], y=data["y"], train=np.array(data["train"]), test=np.array(data["test"]))
         peer = None
-        if args.peer_json:
-            peer = json.loads(Path(args.peer_json).read_text().strip().splitlines()[-1])
-            peer["iterations"], peer["onnx_rmse"], peer["note"] = args.peer_lbfgs, float("nan"), "x0 by learn_x0"
-        elif args.peer_python:
+        if args.peer_python and not args.peer_json:
             proc = subprocess.run([args.peer_python, str(Path(__file__).with_name("peer_jax_sysid.py")), str(npz),
                                    "--nx", "10", "--lbfgs", str(args.peer_lbfgs)],
                                   capture_output=True, text=True)
@@ -218,16 +215,26 @@ def main() -> None:
                          csv, data, out_root)
             r["note"] = f"100 iterations ~ {100 * r['seconds'] / max(args.old_parallel_iters, 1):.0f} s"
             rows.append(r)
+        if args.peer_json and Path(args.peer_json).is_file() and Path(args.peer_json).read_text().strip():
+            # a result of peer_jax_sysid.py on the same data, run separately (read at the end, so it may finish
+            # while this script trains)
+            peer = json.loads(Path(args.peer_json).read_text().strip().splitlines()[-1])
+            peer["note"] = "x0 by learn_x0; run separately on the same data"
         if peer is not None:
+            peer.setdefault("note", "x0 by learn_x0")
+            peer.update(iterations=args.peer_lbfgs, onnx_rmse=float("nan"), cpu=float("nan"))
             rows.append(peer)
     base = peer["test_rmse"] if peer is not None else rows[0]["test_rmse"]
     base_name = "the peer" if peer is not None else "the default parallel model"
     print(f"\nfree-run RMSE on the arrow (test), ratio to {base_name}; noise std 2e-4 V\n")
-    print(f"| method | free-run RMSE [V] | ONNX free run [V] | vs {base_name} | training time [s] | iterations | note |")
-    print("|---|---:|---:|---:|---:|---:|---|")
+    print(f"| method | free-run RMSE [V] | ONNX free run [V] | vs {base_name} | wall time [s] | CPU time [s] | "
+          "iterations | note |")
+    print("|---|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
         print(f"| {r['method']} | {r['test_rmse']:.3e} | {r['onnx_rmse']:.3e} | {r['test_rmse'] / base:.2f}x | "
-              f"{r['seconds']:.0f} | {r['iterations']} | {r['note']} |")
+              f"{r['seconds']:.0f} | {r['cpu']:.0f} | {r['iterations']} | {r['note']} |")
+    print("\nCPU time is that of this process (the training is single-threaded: its wall time on an idle core); "
+          "the wall time includes waiting for other processes on a shared machine.")
 
 
 if __name__ == "__main__":
