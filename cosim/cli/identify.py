@@ -10,6 +10,7 @@ may be left out (``:1500``, ``15s:``).
 
 from __future__ import annotations
 
+import argparse
 import logging
 import re
 import socket
@@ -37,14 +38,33 @@ def add_parser(subparsers) -> None:
     p.add_argument("--input-lags", default="1", help="lags per input channel: N or N1,N2,..")
     p.add_argument("--output-lags", default="1", help="lags per output channel: N or N1,N2,..")
     p.add_argument("--input-delay", default="1", help="first input lag: 1 as eq. (7), 0 to use u(k); N or list")
+    p.add_argument("--model", choices=("narx", "ss"), default=None,
+                   help="narx: the NARX network of eqs. (5), (7); ss: a neural state-space model (residual RNN) whose "
+                        "linear core is the ARX model of the lags, balanced, with --hidden tanh units per residual "
+                        "(None: ss for --training parallel, narx otherwise)")
     p.add_argument("--hidden", type=int, default=5, help="hidden neurons n_h")
     p.add_argument("--activation", choices=("tanh", "rbf"), default="tanh", help="hidden-layer function")
-    p.add_argument("--method", choices=("online", "bp", "lm"), default="lm", help="training method")
+    p.add_argument("--method", choices=("online", "bp", "lm", "lbfgs", "adam"), default=None,
+                   help="training method (None: lm for series-parallel, lbfgs for parallel training)")
     p.add_argument("--training", choices=("series-parallel", "parallel"), default="series-parallel",
-                   help="batch methods: one-step (series-parallel) or free-run (parallel) training")
-    p.add_argument("--learning-rate", type=float, default=0.25, help="gamma (online) or batch BP step")
+                   help="batch methods: one-step (series-parallel) or free-run (parallel, simulation-error) training")
+    p.add_argument("--linear", action=argparse.BooleanOptionalAction, default=None,
+                   help="a linear ARX bypass beside the tanh units, initialised by least squares (None: on for "
+                        "parallel training by lbfgs/adam)")
+    p.add_argument("--horizon", default=None,
+                   help="parallel training by lbfgs/adam: segment length in samples, 'auto' (growing horizons) or "
+                        "'full' (one free run over the record); None: the default of --training parallel")
+    p.add_argument("--alpha", type=float, default=None,
+                   help="L2 regularisation of lbfgs/adam training (None: 0 for narx, 1e-6 for ss)")
+    p.add_argument("--input-range", default=None,
+                   help="declared ranges of the inputs, lo:hi or lo:hi,lo:hi,.. (raw units; --input-range=-1:1 for a "
+                        "negative low end), scaled to [-1, 1] "
+                        "instead of fitting the training data")
+    p.add_argument("--output-range", default=None, help="declared ranges of the outputs, as --input-range")
+    p.add_argument("--learning-rate", type=float, default=None,
+                   help="gamma (online), batch BP step or Adam step (None: 0.25; Adam 1e-3)")
     p.add_argument("--max-iter", type=int, default=None,
-                   help="passes (online; default 1) or iterations (bp, lm; default 100)")
+                   help="passes (online; None: 1) or iterations (None: 100; lbfgs 1000, adam 2000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
     p.add_argument("--train-range", default=None, help="training samples a:b or seconds as:bs (default: all)")
     p.add_argument("--validate-range", default=None, help="validation samples c:d or seconds cs:ds")
@@ -73,10 +93,11 @@ def add_parser(subparsers) -> None:
                         "tcp://host:port")
     s.add_argument("--quick", action="store_true", help="a small configuration that runs in seconds")
     s.add_argument("--activations", default="tanh,rbf", help="hidden-layer types to study")
-    s.add_argument("--weight-sets", type=int, default=None,
-                   help="number of initial weight sets (default: the paper's 20, 4 with --quick)")
-    s.add_argument("--scaling", choices=("envelope", "training"), default="envelope",
-                   help="min-max scaling from all trajectories (operating envelope) or the training one alone")
+    s.add_argument("--weight-sets", type=int, default=None, help="number of initial weight sets (None: the paper's 20)")
+    s.add_argument("--scaling", choices=("training", "envelope"), default="training",
+                   help="min-max scaling from the training trajectory alone, or from all trajectories (the operating "
+                        "envelope, test trajectories included: the earlier default, for reproducing it); Step 5 is "
+                        "reported with both")
     s.add_argument("--no-progress", action="store_true", help="no progress bars (-q also hides them)")
     s.set_defaults(func=run_study_command)
 
@@ -125,25 +146,81 @@ def _names(text: str) -> list[str]:
     return [s.strip() for s in text.split(",") if s.strip()]
 
 
+def _ranges(text, name: str):
+    """``lo:hi`` or ``lo:hi,lo:hi,..`` as a list of (lo, hi) pairs (one for all channels if only one)."""
+    if text is None:
+        return None
+    pairs = []
+    for part in str(text).split(","):
+        try:
+            lo, hi = (float(v) for v in part.split(":"))
+        except ValueError:
+            raise ValueError(f"{name} must look like lo:hi or lo:hi,lo:hi,.., got {text!r}") from None
+        pairs.append((lo, hi))
+    return pairs[0] if len(pairs) == 1 else pairs
+
+
+#: What ``--training parallel`` uses when --model, --method and --horizon are not given (benchmarks/bench_simerr.py).
+PARALLEL_DEFAULTS = {"model": "ss", "method": "lbfgs", "horizon": "auto"}
+
+
+def _horizon(text, training: str, method: str):
+    if text is None:
+        return PARALLEL_DEFAULTS["horizon"] if training == "parallel" and method in ("lbfgs", "adam") else None
+    if text in ("auto", "full"):
+        return None if text == "full" else "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"--horizon must be an int, 'auto' or 'full', got {text!r}") from None
+
+
 def run_identify(args) -> int:
     """``cosim identify``: :func:`cosim.identification.workflow.identify` with the estimator of the arguments."""
     from cosim.identification.narx import NARX
-    from cosim.identification.workflow import fmu_name, identify
 
     if not args.data.is_file():
         raise FileNotFoundError(f"data file not found: {args.data}")
     output_folder(args.out)
+    method = args.method
+    if method is None:
+        method = PARALLEL_DEFAULTS["method"] if args.training == "parallel" else "lm"
+    kind = args.model or (PARALLEL_DEFAULTS["model"] if args.training == "parallel" else "narx")
+    ranges = dict(input_range=_ranges(args.input_range, "--input-range"),
+                  output_range=_ranges(args.output_range, "--output-range"))
+    if kind == "ss":
+        from cosim.identification.statespace import NeuralStateSpace
+
+        if args.training != "parallel":
+            raise ValueError("--model ss trains on the free run: use --training parallel")
+        if args.linear is not None or args.horizon is not None:
+            raise ValueError("--linear and --horizon are NARX options; --model ss has a linear core and trains on "
+                             "the whole record")
+        estimator = NeuralStateSpace(
+            input_lags=_ints(args.input_lags, "--input-lags"), output_lags=_ints(args.output_lags, "--output-lags"),
+            input_delay=_ints(args.input_delay, "--input-delay"), hidden=args.hidden, method=method,
+            max_iter=args.max_iter, learning_rate=args.learning_rate,
+            **({} if args.alpha is None else {"alpha": args.alpha}), **ranges, random_state=args.seed)
+        return _run(args, estimator)
     estimator = NARX(
         input_lags=_ints(args.input_lags, "--input-lags"), output_lags=_ints(args.output_lags, "--output-lags"),
         input_delay=_ints(args.input_delay, "--input-delay"), hidden=args.hidden, activation=args.activation,
-        method=args.method, training=args.training, learning_rate=args.learning_rate, max_iter=args.max_iter,
-        random_state=args.seed,
+        method=method, training=args.training, learning_rate=args.learning_rate, max_iter=args.max_iter,
+        linear=args.linear, horizon=_horizon(args.horizon, args.training, method),
+        alpha=0.0 if args.alpha is None else args.alpha, **ranges, random_state=args.seed,
     )
+    return _run(args, estimator)
+
+
+def _run(args, estimator) -> int:
+    from cosim.identification.workflow import fmu_name, identify
+
     res = identify(args.data, _names(args.inputs), _names(args.outputs), args.out, estimator=estimator,
                    train_range=args.train_range, validate_range=args.validate_range, time_column=args.time_column,
                    fmu=args.fmu, sample_period=args.sample_period)
     last = res.scores[res.last_range]
-    fmu_note = f", NARX_{fmu_name(args.data.stem)}_fmi2/3.fmu" if args.fmu else ""
+    prefix = "NARX" if hasattr(res.model, "weights_") else "NSS"
+    fmu_note = f", {prefix}_{fmu_name(args.data.stem)}_fmi2/3.fmu" if args.fmu else ""
     print(f"wrote {args.out}/model.json, model.npz, model.onnx, model_float64.onnx{fmu_note}, report.md; "
           f"{res.last_range} SNR_med one-step {last['one_step'].snr_med_db:.2f} dB, free-run "
           f"{last['free_run'].snr_med_db:.2f} dB")

@@ -155,7 +155,7 @@ class OnlineLearner:
         self.k0 = k0 = spec.max_lag
         n_x, n_h = spec.n_features, state["weights"]["W1"].shape[0]
         self._shape = (n_x, n_h, n_y)
-        rate = float(estimator.learning_rate)
+        rate = float(estimator.learning_rate_)
         n_s = n_u + n_y
         stream, n_w = _stream_entry(tuple(spec.input_lags), tuple(spec.input_delay), tuple(spec.output_lags),
                                     int(n_h), estimator.activation)

@@ -42,8 +42,11 @@ _log = logging.getLogger(__name__)
 #: Training and validation windows of seed 001 [s], on the time of the voltage sample.
 TRAIN_WINDOW = (40.0, 80.0)
 VALIDATION_WINDOW = (0.0, 40.0)
-#: Learning rate and momentum of each training method.
-HYPERPARAMETERS = {"bp": {"learning_rate": 0.5, "momentum": 0.5}, "lm": {"learning_rate": 0.5, "momentum": 0.0}}
+#: The training settings of each method. bp: MATLAB's traingdx rule (adaptive rate from 0.02, momentum 0.9) from Nguyen-Widrow weights, the angles
+#: entering in degrees and the force in newtons, unscaled (benchmarks/bench_pam_bp.py measures the choices)
+HYPERPARAMETERS = {"bp": {"learning_rate": 0.02, "momentum": 0.9, "adaptive": True, "init": "nguyen-widrow",
+                          "input_range": [(-np.pi / 180, np.pi / 180)] * 2 + [(-1.0, 1.0)]},
+                   "lm": {"learning_rate": 0.5, "momentum": 0.0}}
 #: The inverse model's exogenous inputs: the sensors y1, y2, yF.
 _MEASURED, _MEASURED_UNITS = OUTPUT_NAMES[:3], OUTPUT_UNITS[:3]
 
@@ -107,8 +110,9 @@ def identify(experiment: PAMExperiment, *, method: str = "bp", restarts: int = 5
     ----------
     experiment : PAMExperiment
     method : {"bp", "lm"}
-        ``"bp"``: batch back-propagation (gradient descent on the MSSE, learning rate 0.5,
-        momentum 0.5), the paper's method; ``"lm"``: Levenberg-Marquardt.
+        ``"bp"``: batch back-propagation (gradient descent on the MSSE with MATLAB's adaptive
+        rate and momentum 0.9, Nguyen-Widrow initial weights, inputs in deg and N), the paper's
+        method; ``"lm"``: Levenberg-Marquardt.
     restarts : int
         Initial weight sets tried (seeds ``seed .. seed + restarts - 1``, uniform in
         [-0.5, 0.5]); the one with the lowest *training* MSSE is kept, never chosen on validation.

@@ -130,7 +130,9 @@ def _span(window) -> str:
 def _method_text(method: str) -> str:
     if method == "bp":
         hp = HYPERPARAMETERS["bp"]
-        return f"batch back-propagation (lr {hp['learning_rate']:g}, momentum {hp['momentum']:g})"
+        rate = f"adaptive rate from {hp['learning_rate']:g}" if hp.get("adaptive") else f"lr {hp['learning_rate']:g}"
+        init = ", Nguyen-Widrow init" if hp.get("init") == "nguyen-widrow" else ""
+        return f"batch back-propagation ({rate}, momentum {hp['momentum']:g}{init})"
     return _METHOD_NAMES[method]
 
 
