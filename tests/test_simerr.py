@@ -295,5 +295,5 @@ def test_default_learning_rate_serves_the_streaming_learner():
     est = NARX(1, 1, hidden=2, method="online", scaling="none", random_state=0)
     assert est.learning_rate is None and est.learning_rate_ == 0.25
     learner = OnlineLearner(est, 1, 1)
-    assert learner._rate == 0.25
+    assert learner.learning_rate == 0.25
     assert NARX(1, 1, method="adam").learning_rate_ == 1e-3

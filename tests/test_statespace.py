@@ -142,8 +142,10 @@ def test_fmu_free_run_is_the_model(fitted, tmp_path):
         in_vr, out_vr = vrs(md, ["u1", "u2"]), vrs(md, ["y_hat"])
         for k, u in enumerate(U):
             set_real(fmu, md, in_vr, u)
-            got.append(float(get_real(fmu, md, out_vr)[0]))  # y(k) from x(k) and u(k)
-            fmu.doStep(currentCommunicationPoint=0.01 * k, communicationStepSize=0.01)  # x(k+1)
+            # doStep computes y(k) from x(k) and u(k), holds it, and advances to x(k+1) (the discrete-time
+            # semantics of the toolkit's FMUs: no direct feedthrough, y(k) read after the step)
+            fmu.doStep(currentCommunicationPoint=0.01 * k, communicationStepSize=0.01)
+            got.append(float(get_real(fmu, md, out_vr)[0]))
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
     assert np.std(got) > 1e-2
 

@@ -201,6 +201,11 @@ class OnlineLearner:
     def diverged(self) -> bool:
         return bool(self._c.diverged)
 
+    @property
+    def learning_rate(self) -> float:
+        """The learning rate gamma of the updates (the estimator's effective ``learning_rate_``)."""
+        return float(self._c.rate)
+
     def learn(self, sample) -> np.ndarray | None:
         """Estimate, then identify, on one sample.
 
