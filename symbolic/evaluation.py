@@ -9,6 +9,10 @@ Functions into *evaluators*: objects with
   ``n=None``), matrices flattened column-major as in CasADi;
 - ``ev.call1(*inputs) -> list[ndarray]``: one sample, outputs ``(nnz_out,)``.
 
+An evaluator may be shared by threads: a call never changes state that another call reads (each
+call has its own work memory and returns arrays of its own), and a sample's result does not
+depend on the thread, on the batch it is part of, or on its place in it.
+
 A backend is ``backend(functions: dict[str, casadi.Function], label: str) -> dict[str, evaluator]``.
 Two exist:
 
@@ -17,6 +21,9 @@ Two exist:
 - the generated, compiled C of :func:`fmus.codegen.compile_functions`, registered under the entry-point
   group :data:`EVALUATOR_GROUP` by the package's ``pyproject.toml``. It is found at run time through
   the entry point, so :mod:`symbolic` never imports :mod:`fmus` (the import direction stays one way).
+  Its batches run SIMD across samples (:class:`fmus.codegen.CompiledFunction`), and it gives the
+  interpreter's results bit for bit (IEEE operations in the same order, no fused multiply-add; the
+  sign of a zero from ``fmin``/``fmax`` excepted, where CasADi's interpreter and C's functions differ).
 
 :func:`default_backend` picks the compiled backend when it is installed, unless
 ``$PGK_COSIM_EVALUATOR=interpreted``.
@@ -47,6 +54,9 @@ EVALUATOR_GROUP = "pgk_cosim.evaluators"
 
 class InterpretedFunction:
     """A casadi Function evaluated by CasADi's interpreter, with the evaluator interface.
+
+    Shareable by threads: CasADi checks out work memory per call; the cache of mapped Functions
+    (one per batch size) may be filled twice by a race, with equal Functions.
 
     Parameters
     ----------

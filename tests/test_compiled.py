@@ -22,21 +22,110 @@ def _random_inputs(robot, name, n, rng):
 
 @pytest.mark.parametrize("name", ["in_out", "ik", "jacobian", "actuators", "fk_residual", "mass_matrix", "energy",
                                   "inverse_dynamics", "forward_dynamics"])
-def test_generated_c_equals_symbolic(robot, name):
+def test_generated_c_equals_symbolic_bit_for_bit(robot, name):
+    """The lane kernel (a batch of 2 blocks and a partial one), the per-sample C and CasADi's interpreter give the
+    same bits: every path performs the same IEEE operations, and the native target fuses no multiply-add."""
     rng = np.random.default_rng(abs(hash(name)) % 1000)
-    n = 7
+    ev = robot.evaluators[name]
+    assert ev.lanes == compiled.LANES
+    n = 2 * compiled.LANES + 3
     inputs = _random_inputs(robot, name, n, rng)
     f = robot.functions[name]
-    c_out = robot.evaluators[name](*inputs, n=n)
+    c_out = ev(*inputs, n=n)                                             # lane kernel
+    small = ev(*[x[:3] for x in inputs], n=3)                            # per-sample driver (n < LANES)
     for k in range(n):
         sym = f(*[x[k] for x in inputs])
         sym = sym if isinstance(sym, (list, tuple)) else [sym]
+        one = ev.call1(*[x[k] for x in inputs])
         for j, s in enumerate(sym):
-            ref = np.array(s).ravel(order="F")
-            np.testing.assert_allclose(c_out[j][k], ref, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(ref).max()))
-        one = robot.evaluators[name].call1(*[x[k] for x in inputs])
-        for j in range(len(one)):
+            np.testing.assert_array_equal(c_out[j][k], np.array(s).ravel(order="F"))
             np.testing.assert_array_equal(one[j], c_out[j][k])
+            if k < 3:
+                np.testing.assert_array_equal(small[j][k], c_out[j][k])
+
+
+def _every_operation() -> ca.Function:
+    """A Function of (x, y) using every operation the lane kernel knows (checked against its tables)."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    exprs = [x + y, x - y, x * y, x / y, -x, x * x, 2 * x, 1 / x, ca.sqrt(x), ca.exp(x), ca.log(x), x ** y, x ** 3.5,
+             ca.sin(x), ca.cos(x), ca.cos(y), ca.tan(x), ca.asin(x), ca.acos(x), ca.atan(x), ca.atan2(x, y),
+             ca.sinh(x), ca.cosh(x), ca.tanh(x), ca.asinh(x), ca.acosh(x), ca.atanh(x), ca.fabs(x), ca.floor(x),
+             ca.ceil(x), ca.fmod(x, y), ca.remainder(x, y), ca.copysign(x, y), ca.fmin(x, y), ca.fmax(x, y),  # 33, 34
+             ca.hypot(x, y), ca.erf(x), ca.log1p(x), ca.expm1(x), ca.sign(x), x < y, x <= y, x == y, x != y,
+             ca.logic_not(x), ca.logic_and(x, y), ca.logic_or(x, y), ca.if_else(x, y, 0), 3.25 * x - 0.5]
+    return ca.Function("every_op", [x, y], [ca.vertcat(*exprs)], ["x", "y"], ["z"])
+
+
+def test_lane_kernel_covers_every_operation_with_the_bits_of_the_per_sample_code(tmp_path, monkeypatch):
+    """Special values included (signed zeros, infinities, NaN, out-of-domain arguments): each operation of the lane
+    kernel gives the per-sample C's bits and CasADi's interpreter's, in full blocks and in the partial last one."""
+    monkeypatch.setenv("PGK_COSIM_CACHE", str(tmp_path))
+    f = _every_operation()
+    used = {f.instruction_id(k) for k in range(f.n_instructions())}
+    known = set(compiled._VECTOR_OPS) | set(compiled._LANE_OPS)
+    assert known - {ca.OP_ASSIGN} <= used <= known | {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST}
+    ev = compiled.compile_functions({"f": f}, "every_op")["f"]
+    assert ev.lanes == compiled.LANES
+    special = [0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.0, -3.0, 1e-310, 1e300, -1e300, np.inf, -np.inf, np.nan]
+    xy = np.array([(a, b) for a in special for b in special])
+    rng = np.random.default_rng(7)
+    xy = np.vstack([xy, rng.uniform(-4, 4, (37, 2))])        # 233 samples: 29 full blocks and a partial one
+    n = xy.shape[0]
+    assert n % compiled.LANES
+    lanes = ev(xy[:, :1], xy[:, 1:], n=n)[0]
+    interp = np.array(f.map(n)(xy[:, 0], xy[:, 1])).T
+    # CasADi's interpreter answers fmin(0., -0.) = 0. where C's fmin (CasADi's generated code) answers -0.
+    fmin_fmax = np.isin(np.arange(interp.shape[1]), [33, 34])
+    with np.errstate(all="ignore"):
+        for k in range(n):
+            one = ev.call1(xy[k, :1], xy[k, 1:])[0]
+            for got, label in ((lanes[k], "lane kernel"), (interp[k], "CasADi's interpreter")):
+                same = (got.view(np.uint64) == one.view(np.uint64)) | (np.isnan(got) & np.isnan(one))
+                if label != "lane kernel":
+                    same |= fmin_fmax & (got == one)
+                assert same.all(), (f"{label} differs from the per-sample C at x, y = {xy[k].tolist()} in outputs "
+                                    f"{np.flatnonzero(~same).tolist()}: {got[~same]} != {one[~same]}")
+
+
+def test_lane_kernel_blocks_partial_blocks_and_small_batches(robot):
+    """Every batch size around the block (per-sample below LANES, lane kernel from LANES on) gives each sample the
+    bits of its one-sample call; a NaN in one sample stays in its own row, inside a block."""
+    ev = robot.evaluators["inverse_dynamics"]
+    pose, vel, acc = random_states(robot, 3 * compiled.LANES + 1, seed=21)
+    prm = (np.array([robot.params.payload_mass]), robot.params.viscous, robot.params.coulomb)
+    one = np.array([ev.call1(pose[k], vel[k], acc[k], *prm)[0] for k in range(pose.shape[0])])
+    for n in range(1, pose.shape[0] + 1):
+        np.testing.assert_array_equal(ev(pose[:n], vel[:n], acc[:n], *prm, n=n)[0], one[:n], err_msg=f"n = {n}")
+    bad = acc.copy()
+    bad[compiled.LANES + 3, 2] = np.nan
+    out = ev(pose, vel, bad, *prm, n=pose.shape[0])[0]
+    assert np.isnan(out[compiled.LANES + 3]).all()
+    others = np.arange(pose.shape[0]) != compiled.LANES + 3
+    np.testing.assert_array_equal(out[others], one[others])
+
+
+def test_a_function_without_a_lane_form_runs_per_sample(tmp_path, monkeypatch):
+    """A call of another Function (an operation the lane kernel does not have) leaves the batch per sample."""
+    monkeypatch.setenv("PGK_COSIM_CACHE", str(tmp_path))
+    x = ca.SX.sym("x")
+    inner = ca.Function("inner_op", [x], [ca.sin(x)], {"never_inline": True})
+    f = ca.Function("outer_op", [x], [2 * inner(x)])
+    assert ca.OP_CALL in {f.instruction_id(k) for k in range(f.n_instructions())}
+    assert compiled._lane_kernel(f) is None
+    ev = compiled.compile_functions({"f": f}, "no_lanes")["f"]
+    assert ev.lanes == 0
+    xs = np.linspace(-1, 1, 3 * compiled.LANES)[:, None]
+    np.testing.assert_array_equal(ev(xs, n=xs.shape[0])[0][:, 0], 2 * np.sin(xs[:, 0]))
+
+
+def test_batch_inputs_of_another_shape_are_an_error(robot):
+    ev = robot.evaluators["ik"]
+    with pytest.raises(ValueError, match=r"ik: input 0 \(pose\) must have shape \(6,\) or \(4, 6\), got \(3, 6\)"):
+        ev(np.zeros((3, 6)), n=4)
+    with pytest.raises(ValueError, match=r"ik: input 0 \(pose\) must have shape \(6,\), got \(5,\)"):
+        ev(np.zeros(5))
+    with pytest.raises(ValueError, match=r"ik: n must be >= 1, got 0"):
+        ev(np.zeros(6), n=0)
 
 
 def test_batch_shares_stride_zero_inputs(robot):
@@ -142,7 +231,7 @@ def _calls(lib) -> list[str]:
     return re.findall(r"\bcall\w*\s+[0-9a-f]+\s+<([^>]+)>", text)
 
 
-def test_native_library_exports_the_batch_drivers_only_and_inlines_casadi_helpers(tmp_path, monkeypatch):
+def test_native_library_exports_the_batch_entry_points_only_and_inlines_casadi_helpers(tmp_path, monkeypatch):
     """The issue's 24 calls of casadi_sq through the PLT: gone with -fvisibility=hidden -fno-semantic-interposition."""
     monkeypatch.setenv("PGK_COSIM_CACHE", str(tmp_path))
     x = ca.SX.sym("x", 3)
@@ -153,7 +242,7 @@ def test_native_library_exports_the_batch_drivers_only_and_inlines_casadi_helper
     source = next((tmp_path / "lib").glob("inline_probe-*/src/inline_probe.c")).read_text()
     assert "casadi_sq(" in source                                    # the generated C calls the helper
     helper = "inline_probe_sq"                                       # casadi_sq, prefixed by CasADi
-    assert _dynamic_symbols(lib) == {"sqsum_batch"}
+    assert _dynamic_symbols(lib) == {"sqsum_batch", "sqsum_lanes"}
     assert not [c for c in _calls(lib) if helper in c]
     # the same C with the flags used before (global helpers in a -fPIC library): called through the PLT
     before = compiled.compile_shared([lib.parent / "src" / "inline_probe.c"], tmp_path / "before.so")
@@ -164,6 +253,8 @@ def test_native_library_exports_the_batch_drivers_only_and_inlines_casadi_helper
 def test_target_flags_are_explicit(monkeypatch):
     native, portable = compiled.target_flags("native"), compiled.target_flags("portable")
     assert {"-O3", "-march=native", "-fno-semantic-interposition", "-fvisibility=hidden"} <= set(native)
+    # IEEE operation by operation (no FMA), fmin/fmax in their written order: lane kernels give per-sample bits
+    assert {"-ffp-contract=off", "-fno-builtin-fmin", "-fno-builtin-fmax"} <= set(native)
     # no -ffast-math family flag: it would let the compiler drop NaN/inf, and crtfastmath.o would set
     # flush-to-zero for the whole process (test_loading_the_native_library_keeps_subnormal_numbers)
     fast = {"-ffast-math", "-funsafe-math-optimizations", "-ffinite-math-only", "-Ofast"}
