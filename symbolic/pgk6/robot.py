@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import threading
 from pathlib import Path
 
 import casadi as ca
@@ -59,6 +60,15 @@ class Robot:
     parameter set without Coulomb friction gets a model without the term (no ``tanh``): ``coulomb``
     must then stay zero (:attr:`models_coulomb`).
 
+    *Threads.* One Robot may be shared by any number of threads. The Functions and evaluators are
+    built once, under a lock, by the first call that needs them; after that no call takes a lock:
+    each one works on arrays of its own, and the compiled evaluators copy single samples through
+    buffers private to the calling thread (:class:`fmus.codegen.CompiledFunction`). A sample gives
+    the same bits whether it is evaluated alone, in a batch, or in any chunk of a batch, in any
+    thread. The compiled C runs without the GIL (ctypes releases it), so threads working on chunks
+    of a batch run in parallel. A pickled Robot leaves its evaluators behind (they hold loaded C);
+    the copy makes its own on first use.
+
     Examples
     --------
     Forward kinematics inverts the inverse kinematics, and the motor forces that the inverse
@@ -85,6 +95,17 @@ class Robot:
         self._evaluators: dict | None = None
         self._default_dyn: list[np.ndarray] | None = None
         self._models_coulomb: bool | None = None
+        self._build_lock = threading.RLock()  # the first use builds the Functions and evaluators, once
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        del state["_build_lock"]
+        state["_evaluators"] = None  # loaded C (ctypes) does not pickle; rebuilt from the cache on first use
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._build_lock = threading.RLock()
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
@@ -104,8 +125,10 @@ class Robot:
     def functions(self) -> dict[str, ca.Function]:
         """The named casadi Functions (SX): kinematics and dynamics, see the module docs."""
         if self._functions is None:
-            build = dynamics_functions if self.dynamics is None else self.dynamics
-            self._functions = {**kinematics_functions(self.params), **build(self.params)}
+            with self._build_lock:
+                if self._functions is None:
+                    build = dynamics_functions if self.dynamics is None else self.dynamics
+                    self._functions = {**kinematics_functions(self.params), **build(self.params)}
         return self._functions
 
     @property
@@ -117,9 +140,11 @@ class Robot:
         interpreter where it is not installed.
         """
         if self._evaluators is None:
-            backend = default_backend() if self.evaluator is None else self.evaluator
-            tag = hashlib.sha256(self.params.fingerprint().encode()).hexdigest()[:10]
-            self._evaluators = backend({k: self.functions[k] for k in _NUMERIC}, f"pgk6_{tag}")
+            with self._build_lock:
+                if self._evaluators is None:
+                    backend = default_backend() if self.evaluator is None else self.evaluator
+                    tag = hashlib.sha256(self.params.fingerprint().encode()).hexdigest()[:10]
+                    self._evaluators = backend({k: self.functions[k] for k in _NUMERIC}, f"pgk6_{tag}")
         return self._evaluators
 
     # -- kinematics ---------------------------------------------------------------------------
@@ -316,6 +341,12 @@ class Robot:
     def _dynamics(self, name, pose, vel, third, payload_mass, viscous, coulomb) -> np.ndarray:
         """Evaluate ``name``(pose, vel, third, payload_mass, viscous, coulomb); a non-finite result is a
         :class:`WorkspaceError` naming the leg that cannot reach the pose."""
+        if _finite_sample(pose) and _finite_sample(vel) and _finite_sample(third[1]):
+            # one sample, already float64 (6,) and finite: straight to the per-sample C
+            (out,) = self.evaluators[name].call1(pose, vel, third[1], *self._dyn_params(payload_mass, viscous, coulomb))
+            if not math.isfinite(sum(out.tolist())):
+                self._raise_unreachable(pose[None, :])
+            return out
         x, single = _samples("pose", pose, 6)
         n = x.shape[0]
         v, _ = _samples("vel", vel, 6, n=n)
@@ -388,12 +419,21 @@ def _single(f, inputs):
     return f.call1(*[i[0] if i.ndim == 2 else i for i in inputs])
 
 
+def _finite_sample(value, size: int = 6) -> bool:
+    """Whether ``value`` is a float64 ndarray of shape ``(size,)`` with finite entries (the one-sample fast path).
+
+    A NaN or an inf makes the sum non-finite; Python's sum of the list is faster than numpy's
+    reductions on a few numbers. An overflowing sum of finite entries answers False: the caller
+    then takes the full check.
+    """
+    return (type(value) is np.ndarray and value.shape == (size,) and value.dtype == np.float64
+            and math.isfinite(sum(value.tolist())))
+
+
 def _samples(name: str, value, size: int, n: int | None = None) -> tuple[np.ndarray, bool]:
     """Validate one sample ``(size,)`` or a batch ``(N, size)``; return ``(array (N, size), single)``."""
-    if type(value) is np.ndarray and value.shape == (size,) and value.dtype == np.float64 and n in (None, 1):
-        # fast path for the one-sample call: a NaN or inf anywhere makes the sum non-finite
-        if math.isfinite(value.sum()):
-            return value[None, :], True
+    if n in (None, 1) and _finite_sample(value, size):
+        return value[None, :], True
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -410,7 +450,7 @@ def _samples(name: str, value, size: int, n: int | None = None) -> tuple[np.ndar
             a = np.broadcast_to(a, (n, size))
         else:
             raise ValueError(f"{name} has {a.shape[0]} samples, expected {n} (or one)")
-    if not np.all(np.isfinite(a)):
+    if not math.isfinite(a.sum()) and not np.all(np.isfinite(a)):  # one pass when all is finite (no mask array)
         k, j = np.argwhere(~np.isfinite(a))[0]
         label = POSE_NAMES[j] if name in ("pose", "guess") else str(j + 1)
         raise ValueError(f"{name} contains NaN or inf: {name}[{label}] = {float(a[k, j])!r}"
