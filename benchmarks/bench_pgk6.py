@@ -4,20 +4,24 @@
 
 The baseline of every ratio is a *naive* CasADi SX Lagrange model of the same robot: the Lagrange
 derivation of :func:`symbolic.pgk6.lagrange.lagrange_functions` built with ``cse=False``, generated
-as C and timed in a C loop in the same run. Tables:
+as C and timed in a C loop (its per-sample driver) in the same run. Tables:
 
 1. operation counts (``n_instructions`` / ``n_nodes``) of each formulation;
-2. µs per evaluation in a C loop: each Function's generated C and batch driver
-   (:func:`fmus.codegen.generate_c`) plus a small C timing loop, compiled into one library by
-   :func:`fmus.codegen.compile_shared` with the project's flags, and, for information, with
-   ``-O3 -march=native`` and ``-O3 -march=native -fno-semantic-interposition`` appended. Each
-   timing is one C loop over ``--loop`` distinct samples; all builds and flag sets take turns,
-   ``--repeat`` rounds, and the table gives the median. Build products go to the cache
-   (``$PGK_COSIM_CACHE``/bench). For information, a textbook Lagrange form (``M q_ddot + C + G``
-   with ``ca.jacobian``, no CSE) is timed beside the baseline;
+2. µs per evaluation in a C loop: each Function's generated C (:func:`fmus.codegen.generate_c`)
+   plus a small C timing loop around its per-sample driver ``<f>_batch`` and, for Newton-Euler, its
+   lane kernel ``<f>_lanes`` (SIMD across samples), compiled by :func:`fmus.codegen.compile_shared`
+   for the two build targets: ``portable`` (the project flags of the FMU binaries, baseline ISA) and
+   ``native`` (the flags of the Robot's in-process library). Each timing is one C loop over
+   ``--loop`` distinct samples; all builds and targets take turns, ``--repeat`` rounds, and the table
+   gives the median. Build products go to the cache (``$PGK_COSIM_CACHE``/bench). For information,
+   a textbook Lagrange form (``M q_ddot + C + G`` with ``ca.jacobian``, no CSE) is timed beside the
+   baseline;
 3. µs per evaluation through :class:`symbolic.pgk6.Robot` on ``(N, 6)`` arrays (the Robot's own
-   compiled build, project flags), the single-sample Python call, CasADi's interpreter and a
-   vectorised numpy Newton-Euler, each against the baseline's C loop with the project flags;
+   compiled build: native target, lane kernel), the same batch split over a thread pool (the C
+   runs without the GIL), the Robot's evaluator called directly (the difference is the Robot's
+   per-sample overhead: input validation, output allocation, the finiteness check), the
+   single-sample Python call, CasADi's interpreter and a vectorised numpy Newton-Euler, each
+   against the baseline's C loop for both targets, timed in turns;
 4. the agreement of Newton-Euler with Lagrange and numpy over the batch, and the targets of issue
    #11: batch inverse dynamics <= 0.25x the naive Lagrange; one forward-dynamics evaluation <= 0.5 µs.
 """
@@ -30,18 +34,19 @@ import hashlib
 import os
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from fmus.codegen import cache_dir, c_compiler, compile_shared, generate_c
+from fmus.codegen import cache_dir, c_compiler, compile_shared, generate_c, target_flags
 from symbolic.pgk6 import Robot
 from symbolic.pgk6.dynamics import dynamics_functions
 from symbolic.pgk6.lagrange import energies, lagrange_functions
 
-_FLAG_SETS = {"project flags": (), "-O3 -march=native": ("-O3", "-march=native"),
-              "-O3 -march=native -fno-semantic-interposition": ("-O3", "-march=native", "-fno-semantic-interposition")}
+_TARGETS = {"portable": "portable target (project flags, FMU binaries)",
+            "native": "native target (Robot's in-process library)"}
 _BASELINE = "naive Lagrange (no CSE): baseline"
 
 
@@ -112,10 +117,10 @@ def _median_time(fn, repeat):
 _TIMER_C = """
 /* ---- C timing loop (benchmarks/bench_pgk6.py) ---- */
 #include <time.h>
-double bench_time_{name}(long n, const casadi_real** args, const long* strides, casadi_real** res) {{
+PGK_EXPORT double bench_time_{entry}(long n, const casadi_real** args, const long* strides, casadi_real** res) {{
   struct timespec t0, t1;
   clock_gettime(CLOCK_MONOTONIC, &t0);
-  {name}_batch(n, args, strides, res);
+  {entry}(n, args, strides, res);
   clock_gettime(CLOCK_MONOTONIC, &t1);
   return (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec);
 }}
@@ -123,28 +128,31 @@ double bench_time_{name}(long n, const casadi_real** args, const long* strides, 
 
 
 class _CLoop:
-    """Functions compiled into one library with a C timing loop each (seconds per evaluation)."""
+    """Functions compiled into one library for ``target``, with a C timing loop around each entry point
+    (``<f>_batch``, and ``<f>_lanes`` with ``lanes``), in seconds per evaluation."""
 
-    def __init__(self, functions: dict[str, ca.Function], label: str, extra_flags=()):
+    def __init__(self, functions: dict[str, ca.Function], label: str, target: str = "portable", lanes: bool = False):
         folder = cache_dir() / "bench"
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory() as tmp:
-            source = generate_c(list(functions.values()), label, Path(tmp)).read_text()
-        source += "".join(_TIMER_C.format(name=f.name()) for f in functions.values())
-        key = hashlib.sha256((source + c_compiler() + " ".join(extra_flags) + ca.__version__).encode()).hexdigest()[:16]
-        lib = folder / f"{label}-{key}.so"
+            source = generate_c(list(functions.values()), label, Path(tmp), lanes=lanes).read_text()
+        self.entries = [f"{f.name()}_{kind}" for f in functions.values() for kind in ("batch", "lanes")
+                        if f"int {f.name()}_{kind}(" in source]
+        source += "".join(_TIMER_C.format(entry=e) for e in self.entries)
+        flags = " ".join(target_flags(target))
+        key = hashlib.sha256((source + c_compiler() + flags + ca.__version__).encode()).hexdigest()[:16]
+        lib = folder / f"{label}-{target}-{key}.so"
         if not lib.is_file():
-            src = folder / f"{label}-{key}.c"
+            src = folder / f"{label}-{target}-{key}.c"
             src.write_text(source)
             part = folder / f".{label}-{key}.{os.getpid()}.so"
-            compile_shared([src], part, extra_flags=extra_flags)
+            compile_shared([src], part, target=target)
             os.replace(part, lib)
         self.library = ctypes.CDLL(str(lib))
         self.functions = functions
-        self._bound: dict = {}
 
-    def bind(self, name: str, inputs):
-        """A zero-argument call timing one C loop of ``name`` over the samples of ``inputs``."""
+    def bind(self, name: str, inputs, kind: str = "batch"):
+        """A zero-argument call timing one C loop of ``name``'s ``kind`` entry over the samples of ``inputs``."""
         f = self.functions[name]
         n = inputs[0].shape[0]
         arrays = [np.ascontiguousarray(x, dtype=np.float64) for x in inputs]
@@ -152,7 +160,7 @@ class _CLoop:
         args = (ctypes.c_void_p * len(arrays))(*[a.ctypes.data for a in arrays])
         strides = (ctypes.c_long * len(arrays))(*[0 if a.ndim == 1 else a.shape[1] for a in arrays])
         res = (ctypes.c_void_p * len(outs))(*[o.ctypes.data for o in outs])
-        entry = getattr(self.library, f"bench_time_{f.name()}")
+        entry = getattr(self.library, f"bench_time_{f.name()}_{kind}")
         entry.restype = ctypes.c_double
 
         def run() -> float:
@@ -208,14 +216,16 @@ def main(argv=None) -> None:
 
     robot = Robot.default()
     params = robot.params
+    newton_euler = "Newton-Euler (generated model)"
+    coulomb_ne = "Newton-Euler, parameter set with Coulomb friction"
     builds = {
         _BASELINE: lagrange_functions(params, cse=False),
         "textbook Lagrange (no CSE), information": textbook_lagrange(params),
         "Lagrange (CSE), the previous model": lagrange_functions(params),
-        "Newton-Euler (generated model)": dynamics_functions(params),
-        "Newton-Euler, parameter set with Coulomb friction": dynamics_functions(params.with_changes(coulomb=[0.7] * 6)),
+        newton_euler: dynamics_functions(params),
+        coulomb_ne: dynamics_functions(params.with_changes(coulomb=[0.7] * 6)),
     }
-    newton_euler = "Newton-Euler (generated model)"
+    with_lanes = (newton_euler, coulomb_ne)   # the lane kernels of the other builds are not timed
     _print_table(
         f"Operation counts, robot {params.name!r} (n_instructions / n_nodes)",
         ["formulation", "inverse_dynamics", "forward_dynamics"],
@@ -229,85 +239,113 @@ def main(argv=None) -> None:
     Qm = robot.inverse_dynamics(pose, vel, acc)
     cases = {"inverse": ("inverse_dynamics", (pose, vel, acc, mp, zero6, coul)),
              "forward": ("forward_dynamics", (pose, vel, Qm, mp, zero6, coul))}
-    runs = {}
-    for flags_label, flags in _FLAG_SETS.items():
+    runs, loops = {}, {}
+    for target in _TARGETS:
         for label, fns in builds.items():
             tag = hashlib.sha256(label.encode()).hexdigest()[:6]
-            loop = _CLoop(fns, f"bench_pgk6_{tag}", flags)
+            loops[target, label] = loop = _CLoop(fns, f"bench_pgk6_{tag}", target, lanes=label in with_lanes)
             for case, (name, inputs) in cases.items():
-                if name in fns:
-                    runs[flags_label, label, case] = loop.bind(name, inputs)
+                for kind in ("batch", "lanes"):
+                    if f"{name}_{kind}" in loop.entries:
+                        runs[target, label, kind, case] = loop.bind(name, inputs, kind)
     samples: dict = {key: [] for key in runs}
-    for _ in range(args.repeat):      # every build and flag set takes turns, so load changes hit them alike
+    for _ in range(args.repeat):      # every build and target takes turns, so load changes hit them alike
         for key, run in runs.items():
             samples[key].append(run())
     c_times = {key: float(np.median(ts)) for key, ts in samples.items()}
     rows = []
-    for flags_label in _FLAG_SETS:
-        base = c_times[flags_label, _BASELINE, "inverse"]
+    for target, target_label in _TARGETS.items():
+        base = c_times[target, _BASELINE, "batch", "inverse"]
         for label in builds:
-            t_id = c_times[flags_label, label, "inverse"]
-            rows.append([flags_label, label, _us(t_id), f"{t_id / base:.2f}x",
-                         _us(c_times.get((flags_label, label, "forward")))])
+            for kind, what in (("batch", "per-sample driver"), ("lanes", "lane kernel, SIMD across samples")):
+                if (target, label, kind, "inverse") in c_times:
+                    t_id = c_times[target, label, kind, "inverse"]
+                    rows.append([target_label, f"{label}: {what}", _us(t_id), f"{t_id / base:.2f}x",
+                                 _us(c_times.get((target, label, kind, "forward")))])
     _print_table(
         f"C loop, µs per evaluation ({m} samples per loop, median of {args.repeat} rounds; ratio to the "
-        "baseline's inverse dynamics with the same flags; coulomb = 0.7 N, which only the Lagrange forms and "
-        "the Coulomb parameter set model)",
-        ["flags", "formulation", "inverse dynamics", "vs baseline", "forward dynamics"],
+        "baseline's inverse dynamics (per-sample driver) with the same target; coulomb = 0.7 N, which only the "
+        "Lagrange forms and the Coulomb parameter set model)",
+        ["target", "formulation: C entry point", "inverse dynamics", "vs baseline", "forward dynamics"],
         rows,
     )
 
-    # through Robot: the Robot's own compiled build (project flags), batch and one sample; each row
-    # takes turns with the baseline's C loop, so that its ratio compares times of the same moments
+    # through Robot: the Robot's own compiled build (native target, lane kernel), batch and one sample; each row
+    # takes turns with the baseline's C loops, so that its ratios compare times of the same moments
     n = args.n
     robots = {newton_euler: robot, "Lagrange (CSE), the previous model": Robot(params, dynamics=lagrange_functions)}
     pose, vel, acc = _states(robot, n, seed=0)
-    baseline_loop = _CLoop(builds[_BASELINE], "bench_pgk6_" + hashlib.sha256(_BASELINE.encode()).hexdigest()[:6])
-    base_run = baseline_loop.bind("inverse_dynamics", cases["inverse"][1])
-    results, rows, ratios = {}, [], {}
+    base_runs = {t: loops[t, _BASELINE].bind("inverse_dynamics", cases["inverse"][1]) for t in _TARGETS}
+    results, rows, ratios, per_eval = {}, [], {}, {}
     for label, r in robots.items():
         r.inverse_dynamics(pose[:2], vel[:2], acc[:2])  # compile / load outside the timing
         results[label] = r.inverse_dynamics(pose, vel, acc)
     Qm_n = results[newton_euler]
     f = robot.functions["inverse_dynamics"]
-    k1, k2 = 2000, 300
-    entries = [(f"Robot.inverse_dynamics, batch (N = {n}), {label}", n, lambda r=r: r.inverse_dynamics(pose, vel, acc))
-               for label, r in robots.items()]
-    entries += [(f"Robot.forward_dynamics, batch (N = {n}), {label}", n, lambda r=r: r.forward_dynamics(pose, vel, Qm_n))
-                for label, r in robots.items()]
+    ev = robot.evaluators["inverse_dynamics"]
+    prm = (mp, params.viscous, params.coulomb)
+    threads = min(4, os.cpu_count() or 1)
+    pool = ThreadPoolExecutor(threads)
+    edges = np.linspace(0, n, threads + 1).astype(int)
+
+    def on_threads():
+        list(pool.map(lambda ab: robot.inverse_dynamics(pose[ab[0]:ab[1]], vel[ab[0]:ab[1]], acc[ab[0]:ab[1]]),
+                      zip(edges[:-1], edges[1:])))
+
+    k1, k2 = 5000, 300
+    batch_id = f"Robot.inverse_dynamics, batch (N = {n}), {newton_euler}"
+    direct_batch = f"its evaluator (CompiledFunction) called directly, batch (N = {n})"
+    single = f"Robot.inverse_dynamics, one sample per Python call, {newton_euler}"
+    direct_single = "its evaluator's call1, one sample per Python call"
+    entries = [(f"Robot.inverse_dynamics, batch (N = {n}), {label}", n,
+                lambda r=r: r.inverse_dynamics(pose, vel, acc)) for label, r in robots.items()]
+    entries += [(f"Robot.forward_dynamics, batch (N = {n}), {label}", n,
+                 lambda r=r: r.forward_dynamics(pose, vel, Qm_n)) for label, r in robots.items()]
     entries += [
-        (f"Robot.inverse_dynamics, one sample per Python call, {newton_euler}", k1,
-         lambda: [robot.inverse_dynamics(pose[k], vel[k], acc[k]) for k in range(k1)]),
+        (f"Robot.inverse_dynamics, the same batch in {threads} chunks on a pool of {threads} threads", n, on_threads),
+        (direct_batch, n, lambda: ev(pose, vel, acc, *prm, n=n)),
+        (single, k1, lambda: [robot.inverse_dynamics(pose[k], vel[k], acc[k]) for k in range(k1)]),
+        (direct_single, k1, lambda: [ev.call1(pose[k], vel[k], acc[k], *prm) for k in range(k1)]),
         (f"CasADi interpreted Function, one call per sample, {newton_euler}", k2,
          lambda: [f(pose[k], vel[k], acc[k], mp, zero6, zero6) for k in range(k2)]),
         (f"numpy Newton-Euler, vectorised (N = {n})", n, lambda: numpy_inverse_dynamics(params, pose, vel, acc)),
     ]
     for name, count, fn in entries:
-        t_row, t_ref = [], []
+        t_row, t_ref = [], {t: [] for t in _TARGETS}
         for _ in range(args.repeat):
             t_row.append(_median_time(fn, 1) / count)
-            t_ref.append(base_run())
-        t, tb = float(np.median(t_row)), float(np.median(t_ref))
-        ratios[name] = t / tb
-        rows.append([name, _us(t), _us(tb), f"{t / tb:.2f}x"])
+            for t, run in base_runs.items():
+                t_ref[t].append(run())
+        t = float(np.median(t_row))
+        tb = {k: float(np.median(v)) for k, v in t_ref.items()}
+        per_eval[name] = t
+        ratios[name] = {k: t / v for k, v in tb.items()}
+        rows.append([name, _us(t)] + [x for k in _TARGETS for x in (_us(tb[k]), f"{t / tb[k]:.2f}x")])
+    pool.shutdown()
     _print_table(
         f"Python entry points, µs per evaluation (median of {args.repeat}, each in turns with the baseline's C loop "
-        "with the project flags)",
-        ["implementation", "µs / evaluation", "baseline, same turns", "vs baseline"],
+        "for both targets)",
+        ["implementation", "µs / evaluation"] + [x for k in _TARGETS for x in (f"baseline, {k}", f"vs {k} baseline")],
         rows,
     )
+    print(f"\nRobot's per-sample overhead (Robot minus its evaluator): batch "
+          f"{_us(per_eval[batch_id] - per_eval[direct_batch])} µs of {_us(per_eval[batch_id])} µs; one sample "
+          f"{_us(per_eval[single] - per_eval[direct_single])} µs of {_us(per_eval[single])} µs")
 
     d_lag = np.abs(results[newton_euler] - results["Lagrange (CSE), the previous model"]).max()
     d_np = np.abs(results[newton_euler] - numpy_inverse_dynamics(params, pose, vel, acc)).max()
-    print(f"\nmax |Newton-Euler - Lagrange| over the batch: {d_lag:.2e} N; max |Newton-Euler - numpy|: {d_np:.2e} N")
-    ratio = ratios[entries[0][0]]
-    t_base = c_times["project flags", _BASELINE, "inverse"]
-    t_fd = c_times["project flags", newton_euler, "forward"]
-    print(f"target batch inverse dynamics <= 0.25x the naive Lagrange: {ratio:.2f}x through Robot, "
-          f"{c_times['project flags', newton_euler, 'inverse'] / t_base:.2f}x in the C loop "
-          f"({'met' if ratio <= 0.25 else 'missed'})")
-    print(f"target one forward-dynamics evaluation <= 0.5 µs: {_us(t_fd)} µs in the C loop with the project flags "
-          f"({'met' if t_fd <= 0.5e-6 else 'missed'})")
+    print(f"max |Newton-Euler - Lagrange| over the batch: {d_lag:.2e} N; max |Newton-Euler - numpy|: {d_np:.2e} N")
+    for target in _TARGETS:
+        base = c_times[target, _BASELINE, "batch", "inverse"]
+        ratio = ratios[batch_id][target]
+        c_ratio = c_times[target, newton_euler, "lanes", "inverse"] / base
+        print(f"target batch inverse dynamics <= 0.25x the naive Lagrange ({target} baseline): {ratio:.2f}x through "
+              f"Robot, {c_ratio:.2f}x in the C loop ({target} lane kernel) "
+              f"({'met' if max(ratio, c_ratio) <= 0.25 else 'missed'})")
+    for target in _TARGETS:
+        t_fd = c_times[target, newton_euler, "batch", "forward"]
+        print(f"target one forward-dynamics evaluation <= 0.5 µs: {_us(t_fd)} µs in the C loop (per-sample driver, "
+              f"{target} target) ({'met' if t_fd <= 0.5e-6 else 'missed'})")
 
 
 if __name__ == "__main__":
