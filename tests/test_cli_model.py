@@ -45,3 +45,31 @@ def test_bad_robot_file_is_a_clear_error(tmp_path, capsys):
     assert "inertia.platform_mass must be positive, got -4.0" in capsys.readouterr().err
     assert main(["model", "info", "--robot", str(tmp_path / "missing.toml")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_excitation_command_writes_trajectories_that_identify_reads(tmp_path, capsys):
+    """A small design through the CLI: both trajectories in the paper's format, the design and the report; the
+    optimised one conditions the regression better than the multisine, and ``cosim identify`` trains on it."""
+    out = tmp_path / "exc"
+    assert main(["model", "excitation", "--out", str(out), "--segments", "2", "--period", "5", "--harmonics", "4",
+                 "--max-iter", "4", "--rounds", "1", "--no-cache"]) == 0
+    text = capsys.readouterr().out
+    assert "optimised: condition number" in text and "multisine: condition number" in text
+    for name in ("excitation.csv", "multisine.csv", "trajectories.npz", "design.json", "report.md",
+                 "excitation_pose.png", "excitation_coverage.png"):
+        assert (out / name).stat().st_size > 0, name
+    design = json.loads((out / "design.json").read_text())
+    assert design["designs"]["optimised"]["condition"] < design["designs"]["multisine"]["condition"]
+    tr = load_trajectory(out / "excitation.csv")
+    assert tr.t[-1] > 10.0 and np.all(tr.q >= 0.0) and np.all(tr.q <= 0.4)
+    assert "Lowest condition number: excitation (optimised)" in (out / "report.md").read_text()
+    poses = "X,Y,Z,psi,phi,theta"
+    assert main(["identify", str(out / "excitation.csv"), "--inputs", poses, "--outputs",
+                 ",".join(f"Qm_{i}" for i in range(1, 7)), "--input-lags", "4", "--output-lags", "0",
+                 "--input-delay", "0", "--hidden", "4", "--max-iter", "5", "--out", str(tmp_path / "id")]) == 0
+    assert (tmp_path / "id" / "model.onnx").is_file()
+
+
+def test_excitation_command_rejects_bad_settings(capsys):
+    assert main(["model", "excitation", "--segments", "0", "--no-cache"]) == 2
+    assert "segments must be an int >= 1, got 0" in capsys.readouterr().err

@@ -8,14 +8,17 @@ import numpy as np
 import pytest
 
 from cosim.experiments import run_scenario
-from cosim.experiments.pgk6 import ControlOptions, IdentificationOptions, model_based_control
+from cosim.experiments.pgk6 import ControlOptions, ExcitationOptions, ModelOptions, model_based_control
+
+#: Scenario c cut down to seconds: one excitation segment per design, small networks, 2 s of tracking.
+SMALL = ControlOptions(excitation=ExcitationOptions(segments=1, max_iter=2, rounds=1),
+                       models=ModelOptions(hidden=5, hybrid_hidden=3, max_iter=8), evaluate_snr=False)
 
 
 @pytest.fixture(scope="module")
 def control_summary(tmp_path_factory):
     out = tmp_path_factory.mktemp("c")
-    opts = replace(ControlOptions(), ident=replace(IdentificationOptions(), passes=1))
-    return out, model_based_control(out, t_end=2.0, options=opts, variants=("nominal", "payload"), progress=False)
+    return out, model_based_control(out, t_end=2.0, options=SMALL, variants=("nominal", "payload"), progress=False)
 
 
 def test_inverse_dynamics_scenario_reproduces_python_forces(tmp_path):
@@ -29,16 +32,19 @@ def test_inverse_dynamics_scenario_reproduces_python_forces(tmp_path):
 def test_computed_torque_with_exact_payload_beats_pd_alone(control_summary):
     _, s = control_summary
     rms = s["rms"]
-    assert rms["nominal"]["pd+computed-torque"]["position_m"] < 0.2 * rms["nominal"]["pd"]["position_m"]
-    assert rms["nominal"]["pd+computed-torque"]["orientation_rad"] < 0.2 * rms["nominal"]["pd"]["orientation_rad"]
+    assert rms["nominal"]["pd+ct"]["position_m"] < 0.2 * rms["nominal"]["pd"]["position_m"]
+    assert rms["nominal"]["pd+ct"]["orientation_rad"] < 0.2 * rms["nominal"]["pd"]["orientation_rad"]
 
 
-def test_payload_mismatch_degrades_model_free_and_exact_model_tracking(control_summary):
+def test_payload_mismatch_degrades_model_free_and_wrong_model_tracking(control_summary):
     _, s = control_summary
     rms = s["rms"]
-    # 3 kg more payload: gravity sag grows for PD alone, and the nominal exact model no longer cancels it
+    # 3 kg more payload: gravity sag grows for PD alone, and the nominal model no longer cancels it; the exact one does
     assert rms["payload"]["pd"]["position_m"] > rms["nominal"]["pd"]["position_m"]
-    assert rms["payload"]["pd+computed-torque"]["position_m"] > 10 * rms["nominal"]["pd+computed-torque"]["position_m"]
+    assert rms["payload"]["pd+ct-nominal"]["position_m"] > 10 * rms["nominal"]["pd+ct-nominal"]["position_m"]
+    assert rms["payload"]["pd+ct"]["position_m"] < 0.1 * rms["payload"]["pd+ct-nominal"]["position_m"]
+    np.testing.assert_allclose(rms["nominal"]["pd+ct"]["position_m"], rms["nominal"]["pd+ct-nominal"]["position_m"],
+                               rtol=1e-12)                      # in the nominal variant the two models are the same
     for v in rms.values():
         for c in v.values():
             assert np.isfinite(c["position_m"]) and np.isfinite(c["orientation_rad"])
@@ -46,14 +52,30 @@ def test_payload_mismatch_degrades_model_free_and_exact_model_tracking(control_s
 
 def test_control_scenario_writes_its_files(control_summary):
     out, s = control_summary
-    for name in ("summary.json", "summary.md", "tracking_error.png", "nominal/model.onnx", "nominal/narx.json",
-                 "nominal/pd.csv", "payload/pd_narx.csv", "payload/pd_computed-torque.csv",
-                 "nominal/model_poses.onnx", "payload/pd_narx-poses.csv"):
+    for name in ("summary.json", "summary.md", "tracking_error.png", "tracking_rms.png", "nominal/model.onnx",
+                 "nominal/narx.json", "nominal/narx_physical.json", "nominal/hybrid.json", "nominal/pd.csv",
+                 "payload/pd_narx.csv", "payload/pd_ct-nominal.csv", "payload/pd_hybrid.csv",
+                 "payload/pd_narx-onnx.csv"):
         assert (out / name).is_file(), name
     md = (out / "summary.md").read_text()
-    assert "| nominal |" in md and "| payload |" in md
-    run = s["runs"]["nominal/pd+narx"]
-    assert set(run["us_per_step_by_block"]) == {"ref", "plant", "ctrl", "narx", "ident"}
+    assert "| nominal |" in md and "| payload |" in md and "Targets (computed from the runs above)" in md
+    assert set(s["runs"]["nominal/pd+hybrid"]["us_per_step_by_block"]) == {"ref", "plant", "ctrl", "hybrid"}
+    assert set(s["runs"]["nominal/pd+narx-onnx"]["us_per_step_by_block"]) == {"ref", "plant", "ctrl", "narx"}
+
+
+def test_saved_feedforwards_reload_and_predict_the_recorded_forces(control_summary, robot):
+    """The batch models written by the scenario load back (hybrid checked against the robot) and, on the paper's
+    test trajectory, predict close to its inverse-dynamics forces (a 2 s excitation: within 5 % RMS)."""
+    from cosim.identification.hybrid import HybridModel
+    from cosim.identification.narx import NARX
+    from symbolic.pgk6 import paper_trajectories
+
+    out, _ = control_summary
+    tr = paper_trajectories(robot)[4]
+    hyb = HybridModel.load(out / "nominal" / "hybrid.json", robot)
+    narx = NARX.load(out / "nominal" / "narx.json")
+    for est in (hyb.predict(tr.pose), narx.predict(tr.pose, tr.Qm)):
+        assert np.sqrt(np.mean((est - tr.Qm[3:]) ** 2)) < 0.05 * np.sqrt(np.mean(tr.Qm ** 2))
 
 
 def test_bad_scenario_arguments_raise(tmp_path):
@@ -61,6 +83,10 @@ def test_bad_scenario_arguments_raise(tmp_path):
         run_scenario("d", tmp_path)
     with pytest.raises(ValueError, match="variants must be a non-empty subset"):
         model_based_control(tmp_path, variants=("windy",), progress=False)
+    with pytest.raises(ValueError, match="controllers must be a non-empty subset"):
+        model_based_control(tmp_path, controllers=("pd+magic",), progress=False)
+    with pytest.raises(ValueError, match="excitation_method must be one of"):
+        model_based_control(tmp_path, options=replace(SMALL, excitation_method="chirp"), progress=False)
     with pytest.raises(ValueError, match="trajectories must be indices in 0..5"):
         run_scenario("inverse-dynamics-data", tmp_path, trajectories=[9], progress=False)
     with pytest.raises(ValueError, match=r"t_end must be in \(0, 20.0\] s"):
@@ -68,7 +94,7 @@ def test_bad_scenario_arguments_raise(tmp_path):
     with pytest.raises(ValueError, match=r"trajectory must be a trajectory index in 0..5, got 9"):
         run_scenario("online-identification", tmp_path, trajectory=9, progress=False)
     with pytest.raises(ValueError, match=r"test must be a trajectory index in 0..5, got -1"):
-        model_based_control(tmp_path, options=replace(ControlOptions(), test=-1), progress=False)
+        model_based_control(tmp_path, options=replace(SMALL, test=-1), progress=False)
 
 
 def test_a_scenario_writes_all_or_nothing(tmp_path):
@@ -95,6 +121,13 @@ def test_run_command_parses_and_runs(tmp_path, capsys):
     args = parser.parse_args(["run", "inverse-dynamics-data", "--passes", "2"])
     with pytest.raises(ValueError, match="--passes does not apply"):
         args.func(args)
+    args = parser.parse_args(["run", "model-based-control", "--scheduler", "sync"])
+    with pytest.raises(ValueError, match="--scheduler does not apply to model-based-control: it is an option of "
+                                         "robustness"):
+        args.func(args)
+    args = parser.parse_args(["run", "robustness", "--payloads", "1,heavy"])
+    with pytest.raises(ValueError, match="--payloads must be comma-separated numbers, got '1,heavy'"):
+        args.func(args)
     with pytest.raises(SystemExit):
         parser.parse_args(["run", "no-such-scenario"])
 
@@ -116,12 +149,11 @@ def test_pam_feedforward_against_pid_alone(tmp_path):
     np.testing.assert_allclose(rms["pid"], plain, rtol=0.05)
 
 
-def test_narx_identified_on_the_heavier_plant_beats_the_exact_model_with_the_wrong_payload(control_summary):
+def test_models_identified_on_the_heavier_plant_beat_the_model_with_the_wrong_payload(control_summary):
     _, s = control_summary
     pay = s["rms"]["payload"]
-    # position tracking: the on-line identified model has seen the 5 kg payload, the exact model assumes 2 kg
-    assert pay["pd+narx"]["position_m"] < pay["pd+computed-torque"]["position_m"]
-    assert pay["pd+narx"]["position_m"] < pay["pd"]["position_m"]
-    # the force-free network (pose lags only) is a feedforward of the reference alone, and it learnt the payload too
-    assert pay["pd+narx-poses"]["position_m"] < pay["pd+computed-torque"]["position_m"]
-    assert pay["pd+narx-poses"]["position_m"] < pay["pd"]["position_m"]
+    # position tracking: the identified models have seen the 5 kg payload, the nominal model assumes 2 kg
+    for c in ("pd+hybrid", "pd+narx-online"):
+        assert pay[c]["position_m"] < 0.2 * pay["pd+ct-nominal"]["position_m"], c
+        assert pay[c]["position_m"] < 0.2 * pay["pd"]["position_m"], c
+    assert s["targets"]["nominal"]["best"] in ("pd+narx-online", "pd+narx", "pd+narx-onnx", "pd+hybrid")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from cosim.experiments.pam.scenario import pam_feedforward
 from cosim.experiments.pgk6 import inverse_dynamics_data, model_based_control, online_identification
+from cosim.experiments.pgk6.robustness import robustness_sweep
 
 __all__ = ["SCENARIOS", "run_scenario"]
 
@@ -12,6 +13,7 @@ _FUNCTIONS = {
     "inverse-dynamics-data": inverse_dynamics_data,
     "online-identification": online_identification,
     "model-based-control": model_based_control,
+    "robustness": robustness_sweep,
     "pam-feedforward": pam_feedforward,
 }
 SCENARIOS = tuple(_FUNCTIONS)

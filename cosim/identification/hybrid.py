@@ -96,9 +96,10 @@ class HybridModel:
 
     # ------------------------------------------------------------------ estimator
     def fit(self, U, Qm, *, rows=None) -> "HybridModel":
-        """Fit the residual on channel series ``U`` (N, n_channels) and measured motor forces ``Qm`` (N, 6) [N].
+        """Fit the residual on channel series ``U`` (N, n_channels) and measured motor forces ``Qm`` (N, 6) [N], or
+        on lists of such segments (:func:`cosim.identification.physical.features_and_targets`).
 
-        ``rows`` (slice or index array into the regressor rows ``k0 ..``) trains on a subset.
+        ``rows`` (slice or index array into the stacked regressor rows) trains on a subset.
         """
         if not isinstance(self.layout, MotionLayout):
             raise ValueError(f"layout must be a MotionLayout, got {type(self.layout).__name__}")

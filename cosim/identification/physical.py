@@ -112,9 +112,10 @@ class PhysicalNarx:
         self.narx_params = narx_params
 
     def fit(self, U, Qm, *, rows=None) -> "PhysicalNarx":
-        """Fit on channel series ``U`` (N, n_channels: pose [, vel]) and the motor forces ``Qm`` (N, 6) [N].
+        """Fit on channel series ``U`` (N, n_channels: pose [, vel]) and the motor forces ``Qm`` (N, 6) [N], or on
+        lists of such segments (:func:`features_and_targets`).
 
-        ``rows`` (a slice or index array into the rows ``k0 ..`` of the regressor) trains on a subset.
+        ``rows`` (a slice or index array into the stacked regressor rows) trains on a subset.
         """
         if not isinstance(self.layout, MotionLayout):
             raise ValueError(f"layout must be a MotionLayout, got {type(self.layout).__name__}")
@@ -134,7 +135,17 @@ class PhysicalNarx:
 
 
 def features_and_targets(layout: MotionLayout, U, Qm) -> tuple[np.ndarray, np.ndarray]:
-    """The physical regressor ``[pose, vel, acc]`` (N - k0, 18) of ``U`` and the targets ``Qm[k0:]``."""
+    """The physical regressor ``[pose, vel, acc]`` (N - k0, 18) of ``U`` and the targets ``Qm[k0:]``.
+
+    ``U`` and ``Qm`` may also be lists of segments (separate runs): each gets its own regressor rows (no row spans
+    two segments), stacked in order.
+    """
+    if isinstance(U, (list, tuple)):
+        if not isinstance(Qm, (list, tuple)) or len(Qm) != len(U) or not U:
+            raise ValueError(f"U and Qm must be lists of the same number (>= 1) of segments, got {len(U)} and "
+                             f"{len(Qm) if isinstance(Qm, (list, tuple)) else 'an array'}")
+        parts = [features_and_targets(layout, u, q) for u, q in zip(U, Qm)]
+        return np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
     U = np.asarray(U, dtype=float)
     Qm = np.asarray(Qm, dtype=float)
     if Qm.shape != (len(U), N_LEGS):

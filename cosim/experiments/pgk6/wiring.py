@@ -4,8 +4,10 @@ Every 6-PGK scenario builds its :class:`~cosim.runtime.system.System` from these
 
 ``ref`` (:func:`reference_source`) -> ``ctrl`` (the PD block of :mod:`cosim.control.pd`) -> ``plant``
 (:func:`plant_block`) -> [``sensor`` (:func:`noise_block`)] -> back to ``ctrl``, with an optional
-feedforward into ``ctrl.ff`` (:func:`computed_torque_feedforward`, :func:`narx_feedforward`) and an
-optional on-line identifier listening to the measured pose and the applied forces.
+feedforward into ``ctrl.ff`` (:func:`computed_torque_feedforward`, :func:`narx_feedforward`), an
+optional on-line identifier listening to the measured pose and the applied forces, and an optional inverse model
+in the loop (:class:`cosim.identification.adaptive.InverseModelBlock`) that learns from them and may be the
+feedforward itself.
 """
 
 from __future__ import annotations
@@ -122,11 +124,19 @@ def narx_feedforward(onnx_path, traj, *, feedback: str, rate: int) -> Feedforwar
 
 
 def closed_loop(plant: Block, gains: PDGains, ref: Block, *, ff: Feedforward | None = None,
-                noise: Block | None = None, ident: Block | None = None, extra=()) -> System:
+                noise: Block | None = None, ident: Block | None = None, extra=(), learner: Block | None = None,
+                learner_ff: bool = False) -> System:
     """The PD loop around ``plant`` tracking ``ref``: with ``ff`` a feedforward into the PD block,
     ``noise`` between the plant and the measured signals, ``ident`` an identifier whose input ``u``
-    is the measured pose and output ``y`` the applied force."""
-    ctrl = pd_block("ctrl", gains, feedforward=ff is not None)
+    is the measured pose and output ``y`` the applied force.
+
+    ``learner`` is an inverse model in the loop (:class:`cosim.identification.adaptive.InverseModelBlock`): its
+    reference ports (``pose_ref``, ``vel_ref``) are fed by ``ref``, its measured ports (``pose_meas``,
+    ``vel_meas``) by the measured signals and ``y`` by the applied force, where it has them; with
+    ``learner_ff`` its ``y_hat`` is the feedforward (``ff`` must then be None)."""
+    if learner_ff and (learner is None or ff is not None):
+        raise ValueError("learner_ff needs a learner and no other feedforward")
+    ctrl = pd_block("ctrl", gains, feedforward=ff is not None or learner_ff)
     blocks = [ref, plant, ctrl, *extra]
     conns = [("ref.pose", "ctrl.pose_ref"), ("ref.vel", "ctrl.vel_ref"), ("ctrl.Qm", "plant.Qm")]
     meas_pose, meas_vel = "plant.pose", "plant.vel"
@@ -143,4 +153,12 @@ def closed_loop(plant: Block, gains: PDGains, ref: Block, *, ff: Feedforward | N
     if ident is not None:
         blocks.append(ident)
         conns += [(meas_pose, f"{ident.name}.u"), ("ctrl.Qm", f"{ident.name}.y")]
+    if learner is not None:
+        blocks.append(learner)
+        have = {p.name for p in learner.inputs}
+        sources = {"pose_ref": "ref.pose", "vel_ref": "ref.vel", "pose_meas": meas_pose, "vel_meas": meas_vel,
+                   "y": "ctrl.Qm"}
+        conns += [(src, f"{learner.name}.{port}") for port, src in sources.items() if port in have]
+        if learner_ff:
+            conns.append((f"{learner.name}.y_hat", "ctrl.ff"))
     return System(blocks, conns)
