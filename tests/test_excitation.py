@@ -146,7 +146,8 @@ def test_bad_design_arguments_are_clear_errors(robot, regressor):
         random_multisine(robot, segments=2, centres=np.zeros((3, 6)), regressor=regressor)
     with pytest.raises(ValueError, match="centre 1 of the excitation, .* is outside the workspace: leg"):
         random_multisine(robot, segments=1, centres=[[0, 0, 2.0, 0, 0, 0]], regressor=regressor)
-    with pytest.raises(ValueError, match=r"the move to centre 2 .* needs transfer_time >= 0.439 s to stay within the velocity and acceleration limits, got 0.1 s"):
+    with pytest.raises(ValueError, match=r"the move to centre 2 .* needs transfer_time >= 0.439 s to stay within "
+                                         r"the velocity and acceleration limits, got 0.1 s"):
         random_multisine(robot, segments=3, transfer_time=0.1, regressor=regressor)
     with pytest.raises(ValueError, match=r"box must be 6 finite values > 0"):
         ExcitationLimits(box=(0.1, 0.1))

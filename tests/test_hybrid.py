@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cosim.identification.hybrid import HybridModel
-from cosim.identification.physical import PhysicalNarx, fold
+from cosim.identification.physical import PhysicalNarx
 from symbolic.pgk6 import paper_trajectories
 from symbolic.pgk6.hybrid import MotionLayout, difference_weights, validate_hybrid
 

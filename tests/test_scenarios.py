@@ -157,3 +157,36 @@ def test_models_identified_on_the_heavier_plant_beat_the_model_with_the_wrong_pa
         assert pay[c]["position_m"] < 0.2 * pay["pd+ct-nominal"]["position_m"], c
         assert pay[c]["position_m"] < 0.2 * pay["pd"]["position_m"], c
     assert s["targets"]["nominal"]["best"] in ("pd+narx-online", "pd+narx", "pd+narx-onnx", "pd+hybrid")
+
+
+def test_measured_velocity_as_an_input(tmp_path, robot):
+    """With the plant's velocity as a model channel (two lags carry the acceleration) the saved models take 12
+    channels and predict the test trajectory's forces (fed the reference velocity) within 5 % RMS."""
+    from cosim.identification.hybrid import HybridModel
+    from cosim.identification.narx import NARX
+    from symbolic.pgk6 import paper_trajectories
+
+    opts = replace(SMALL, models=replace(SMALL.models, velocity_lags=2))
+    s = model_based_control(tmp_path, t_end=2.0, options=opts, variants=("nominal",), progress=False,
+                            controllers=("pd", "pd+hybrid", "pd+narx-onnx"))
+    assert s["layout"]["velocity_lags"] == 2 and s["identification"]["nominal"]["learn_from"] == "measured"
+    assert s["rms"]["nominal"]["pd+hybrid"]["position_m"] < s["rms"]["nominal"]["pd"]["position_m"]
+    tr = paper_trajectories(robot)[4]
+    U = np.hstack([tr.pose, tr.vel])
+    narx = NARX.load(tmp_path / "nominal" / "narx.json")
+    d = narx.to_dict()
+    assert d["input_names"][6:8] == ["X_dot", "Y_dot"] and d["input_lags"] == [4] * 6 + [2] * 6
+    hyb = HybridModel.load(tmp_path / "nominal" / "hybrid.json", robot)
+    for est in (hyb.predict(U), narx.predict(U, tr.Qm)):
+        assert np.sqrt(np.mean((est - tr.Qm[3:]) ** 2)) < 0.05 * np.sqrt(np.mean(tr.Qm ** 2))
+
+
+def test_noisy_sensors_make_auto_identify_from_the_reference():
+    """``learn_from="auto"``: the measured motion with noise-free sensors, the reference with noisy ones, because the
+    backward differences amplify the pose noise (the 4-lag acceleration by sqrt(46) / T^2)."""
+    from cosim.experiments.pgk6.model_based_control import _layout, learn_source, noise_gain
+
+    assert learn_source(SMALL, noisy=False) == "measured" and learn_source(SMALL, noisy=True) == "reference"
+    fixed = replace(SMALL, models=replace(SMALL.models, learn_from="measured"))
+    assert learn_source(fixed, noisy=True) == "measured"
+    np.testing.assert_allclose(noise_gain(_layout(SMALL))["acceleration_per_s2"], np.sqrt(46) / 0.01 ** 2, rtol=1e-9)

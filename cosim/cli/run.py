@@ -33,9 +33,9 @@ def add_parser(subparsers) -> None:
     run.add_argument("--excitation", choices=("optimised", "multisine"), default=None,
                      help="model-based-control, robustness: the excitation the feedforwards are identified on "
                           "(default optimised)")
-    run.add_argument("--learn-from", choices=("measured", "reference"), default=None,
+    run.add_argument("--learn-from", choices=("auto", "measured", "reference"), default=None,
                      help="model-based-control, robustness: identify from the measured motion or the reference "
-                          "(default measured)")
+                          "(default auto: the reference where the sensors are noisy)")
     run.add_argument("--velocity-lags", type=int, default=None,
                      help="model-based-control, robustness: lags of the plant's measured velocity as a model input "
                           "(default 0: the pose lags carry the velocity)")
@@ -97,9 +97,9 @@ def _run(args) -> int:
     name = args.scenario
     if args.passes is not None and args.passes < 1:
         raise ValueError(f"--passes must be >= 1, got {args.passes}")
-    own = {"--controllers": (args.controllers, (_CONTROL, _SWEEP)), "--excitation": (args.excitation, (_CONTROL, _SWEEP)),
-           "--learn-from": (args.learn_from, (_CONTROL, _SWEEP)), "--velocity-lags": (args.velocity_lags,
-                                                                                      (_CONTROL, _SWEEP)),
+    both = (_CONTROL, _SWEEP)
+    own = {"--controllers": (args.controllers, both), "--excitation": (args.excitation, both),
+           "--learn-from": (args.learn_from, both), "--velocity-lags": (args.velocity_lags, both),
            "--no-snr": (args.no_snr or None, (_CONTROL,)), "--variants": (args.variants, (_CONTROL,)),
            "--payloads": (args.payloads, (_SWEEP,)), "--noise-levels": (args.noise_levels, (_SWEEP,)),
            "--scheduler": (None if args.scheduler == "local" else args.scheduler, (_SWEEP,)),

@@ -2,22 +2,26 @@
 observation matrix within stroke, velocity, acceleration and cond(J) limits, and the random multisine baseline.
 
 The parametrisation, the regressor and the condition number are pure (:mod:`symbolic.pgk6.excitation`); this
-module searches the coefficients with scipy's SLSQP. Each segment is one period of a
-:class:`~symbolic.pgk6.excitation.FourierExcitation` that starts and ends at rest at the centre pose, so the
-segments of a design join into one C^2 trajectory (:func:`excitation_trajectory`) in the format of the paper's
+module searches the coefficients with scipy's SLSQP. A design is a sequence of segments, each one period of a
+:class:`~symbolic.pgk6.excitation.FourierExcitation` that starts and ends at rest at its own centre (by default the
+home pose and home -/+ 5 cm in Z in turn, :func:`default_centres`, so that the data cover the workspace), joined by
+rest-to-rest quintic moves: one C^2 trajectory (:func:`excitation_trajectory`) in the format of the paper's
 trajectories (:class:`symbolic.pgk6.trajectories.Trajectory`, written by :mod:`cosim.io.trajectories`).
 
-The problem of one segment (free coefficients ``x``, harmonics 2 .. L of every coordinate)::
+The problem of segment ``s`` (free coefficients ``x``, the rest-start null-space coordinates of every coordinate)::
 
-    minimise   log cond(W(x))                       W: observation matrix of the base parameters
+    minimise   log cond([W_1; ..; W_s-1; W_s(x)])     W: observation matrix of the base parameters (greedy: the
+                                                      segments before this one are fixed)
     subject to smooth-min over the samples of each family of normalised margins >= 0:
                the box about the centre, pose velocity and acceleration, slider stroke (both ends, less
                a margin), slider velocity, cond(J) (the robot's measure) and reachability (b^2 - c >= 0)
 
-with the smooth minimum ``-log(sum exp(-rho m)) / rho`` (never above the true minimum, so a feasible point of
-the smooth problem is feasible). The start is a random multisine scaled to the limits; gradients are forward
-differences of one combined evaluation. A result is checked on a grid five times finer; should it leave a
-limit there, its coefficients are scaled down (towards the centre) until it does not.
+with the smooth minimum ``-log(sum exp(-rho m)) / rho`` (never above the true minimum). The start is a random
+multisine with each coordinate scaled to its own limits (that is the baseline, :func:`random_multisine`); gradients
+are forward differences of one combined evaluation, and the condition number of the stacked matrix comes from its
+Gram matrix (one row and column per base parameter). SLSQP may stop outside the limits, so every result is checked
+on a grid ten times finer than the constraints' and scaled back (towards the centre) until it keeps a small margin
+there (:data:`_SAFETY`).
 """
 
 from __future__ import annotations
@@ -123,7 +127,8 @@ def _smooth_min(values: np.ndarray, rho: float) -> float:
 
 
 def quintic_transfer(p0, p1, duration: float, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A rest-to-rest move from pose ``p0`` to ``p1`` in ``duration`` [s] (quintic time law): ``pose, vel, acc`` at ``t``."""
+    """A rest-to-rest move from pose ``p0`` to ``p1`` in ``duration`` [s] (quintic time law): ``pose, vel, acc`` at
+    the times ``t``."""
     tau = np.clip(np.asarray(t, dtype=float).ravel() / duration, 0.0, 1.0)
     s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
     ds = 30 * tau ** 2 * (1 - tau) ** 2 / duration
@@ -298,6 +303,9 @@ def _optimise(problem: _Segment, ex, max_iter, n_check, rounds, notes, s):
                                                                n_check))
         f = problem.log_condition(trial)
         if not f < best - 1e-4:
+            if n_it == int(res.nit):
+                notes.append(f"segment {s + 1}: SLSQP did not improve on the multisine start ({res.message}); the "
+                             "start is kept")
             break
         ex, best = trial, f
         if res.success and np.allclose(trial.a, problem.series(res.x).a):

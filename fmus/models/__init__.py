@@ -1,1 +1,2 @@
-"""The toolkit's own FMUs as :class:`~fmus.model.FmuModel` objects: ``PGK6_*``, ``PAM2_Plant`` and ``NARX_<name>``."""
+"""The toolkit's own FMUs as :class:`~fmus.model.FmuModel` objects: ``PGK6_*``, ``PAM2_Plant``, ``NARX_<name>`` and
+``HYBRID_<name>``."""

@@ -28,6 +28,7 @@ __all__ = ["ExcitationOptions", "excitation_designs", "excitation_trajectories",
 NAME = "excitation"
 #: File stem of each method's trajectory.
 TRAJECTORY_NAMES = {"optimised": "excitation", "multisine": "multisine"}
+_LABELS = {"optimised": "optimised Fourier series", "multisine": "random multisine"}
 _CACHE_VERSION = "1"  # bump when a design's computation changes, so that cached designs are not reused
 
 
@@ -105,7 +106,8 @@ def _coverage(traj, tests) -> dict:
     for what, attr, units in (("pose", "pose", POSE_UNITS), ("vel", "vel", VEL_UNITS), ("acc", "acc", None)):
         a = getattr(traj, attr)
         b = np.vstack([getattr(t, attr) for t in tests])
-        out[what] = {"excitation": [a.min(0).tolist(), a.max(0).tolist()], "tests": [b.min(0).tolist(), b.max(0).tolist()],
+        out[what] = {"excitation": [a.min(0).tolist(), a.max(0).tolist()],
+                     "tests": [b.min(0).tolist(), b.max(0).tolist()],
                      "inside": bool(np.all(b.min(0) >= a.min(0) - 1e-12) and np.all(b.max(0) <= a.max(0) + 1e-12))}
     return out
 
@@ -193,7 +195,8 @@ def _plot_pose(trajs: dict, out) -> None:
     fig, axes = new_figure(3, 2, figsize=(11, 8), sharex=True)
     for j, ax in enumerate(axes.T.ravel()):
         for k, (m, tr) in enumerate(trajs.items()):
-            ax.plot(tr.t, tr.pose[:, j], color=PALETTE[5 if k == 0 else 6], lw=0.8, label=f"{tr.name} ({m})")
+            ax.plot(tr.t, tr.pose[:, j], color=PALETTE[5 if k == 0 else 6], lw=0.8,
+                    label=f"{tr.name}.csv ({_LABELS[m]})")
         ax.set_ylabel(f"{POSE_NAMES[j]} [{POSE_UNITS[j]}]")
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
@@ -210,7 +213,7 @@ def _plot_coverage(trajs: dict, tests, out) -> None:
     for ax, (what, units, label) in zip(axes, (("pose", POSE_UNITS, "pose"), ("vel", VEL_UNITS, "velocity"),
                                                ("acc", ACC_UNITS, "acceleration"))):
         centres = np.arange(6)
-        series = [(f"{tr.name} ({m})", getattr(tr, what), PALETTE[5 if k == 0 else 6])
+        series = [(f"{tr.name}.csv ({_LABELS[m]})", getattr(tr, what), PALETTE[5 if k == 0 else 6])
                   for k, (m, tr) in enumerate(trajs.items())]
         series.append(("paper's test trajectories", np.vstack([getattr(t, what) for t in tests]), PALETTE[0]))
         width = 0.8 / len(series)
@@ -218,6 +221,9 @@ def _plot_coverage(trajs: dict, tests, out) -> None:
             lo, hi = a.min(0), a.max(0)
             ax.bar(centres + (i - (len(series) - 1) / 2) * width, hi - lo, width, bottom=lo, color=colour,
                    alpha=0.7, label=name)
+        every = np.vstack([a for _, a, _ in series])
+        pad = 0.05 * (every.max() - every.min())
+        ax.set_ylim(every.min() - pad, every.max() + pad)  # bars with a bottom are not autoscaled from it
         ax.set_xticks(centres, [f"{n}\n[{u}]" for n, u in zip(POSE_NAMES, units)], fontsize=7)
         ax.set_ylabel(f"{label} range (per coordinate's unit)")
         ax.set_title(f"{label}: min to max")

@@ -75,22 +75,24 @@ class ModelOptions:
     of the NARX and ``hybrid_hidden`` of the hybrid residual, ``max_iter`` Levenberg-Marquardt iterations on
     every ``decimate``-th regressor row. On-line: ``online_hidden`` neurons learning from scratch with
     ``online_learning_rate`` (gamma), and ``adapt_learning_rate`` for the batch models during the tracking run
-    (0 freezes them). ``learn_from`` is where the identification regressor comes from: the measured motion or the
-    reference (noise-free; it differs from the motion by the tracking error). ``passes`` over the excitation,
-    ``seed`` of the initial weights.
+    (0 freezes them). ``learn_from`` is where the identification regressor comes from: the measured motion, the
+    reference (noise-free; it differs from the motion by the tracking error), or ``"auto"``: the measured motion
+    where the sensors are noise-free and the reference where they are noisy, because the backward differences
+    amplify the pose noise into the acceleration (:func:`noise_gain`) and a least-squares fit on noisy regressors
+    is biased (errors in variables). ``passes`` over the excitation, ``seed`` of the initial weights.
     """
 
     pose_lags: int = 4
     velocity_lags: int = 0
     rate: int = 10
-    hidden: int = 15
+    hidden: int = 12
     hybrid_hidden: int = 6
-    max_iter: int = 40
-    decimate: int = 2
+    max_iter: int = 30
+    decimate: int = 4
     online_hidden: int = 10
     online_learning_rate: float = 0.05
     adapt_learning_rate: float = 0.005
-    learn_from: str = "measured"
+    learn_from: str = "auto"
     passes: int = 1
     seed: int = 1
 
@@ -156,6 +158,22 @@ def _declared_ranges(excs, opts: ControlOptions):
     return (lo, hi), (Qm.min(0) - 0.5 * span, Qm.max(0) + 0.5 * span)
 
 
+def learn_source(opts: ControlOptions, noisy: bool) -> str:
+    """``"measured"`` or ``"reference"``: where the identification regressor comes from (``ModelOptions.learn_from``)."""
+    m = opts.models.learn_from
+    return ("reference" if noisy else "measured") if m == "auto" else m
+
+
+def noise_gain(layout) -> dict:
+    """Standard deviation of the velocity and acceleration the layout's backward differences make of white pose
+    noise of unit standard deviation (per second and per second squared): ``sqrt(sum w_j^2)``."""
+    from symbolic.pgk6.hybrid import difference_weights
+
+    T, n = layout.sample_time, layout.pose_lags
+    return {"velocity_per_s": float(np.linalg.norm(difference_weights(n, 1, T))),
+            "acceleration_per_s2": float(np.linalg.norm(difference_weights(n, 2, T))) if n >= 3 else None}
+
+
 def identify_feedforwards(robot, plant_path, gains, excs, opts: ControlOptions, *, payload: float, noise_std=None,
                           progress=False) -> dict:
     """Steps 1-2 of the module docstring for one plant: the on-line block, the batch NARX and the hybrid model.
@@ -180,13 +198,14 @@ def identify_feedforwards(robot, plant_path, gains, excs, opts: ControlOptions, 
     layout = _layout(opts)
     h = opts.h
     nominal = float(robot.params.payload_mass)
+    source = learn_source(opts, noise_std is not None)
     feat, out = _declared_ranges(excs, opts)
-    online = InverseModelBlock("online", layout, learning_rate=m.online_learning_rate, learn_from=m.learn_from,
+    online = InverseModelBlock("online", layout, learning_rate=m.online_learning_rate, learn_from=source,
                                rate=m.rate, hidden=m.online_hidden, random_state=m.seed, feature_range=feat,
                                output_range=out)
     measured = ("plant.pose", "plant.vel") if noise_std is None else ("sensor.pose_meas", "sensor.vel_meas")
     record = ["ref.pose", "ref.vel", *measured, "ctrl.Qm", "plant.pose"]
-    src = ("ref.pose", "ref.vel") if m.learn_from == "reference" else measured
+    src = ("ref.pose", "ref.vel") if source == "reference" else measured
     U, Y = [], []
     n_before = 0
     for p in range(m.passes):
@@ -210,7 +229,7 @@ def identify_feedforwards(robot, plant_path, gains, excs, opts: ControlOptions, 
     narx = PhysicalNarx(layout, hidden=m.hidden, **common).fit(U, Y, rows=rows)
     hybrid = HybridModel(robot, layout, payload_mass=nominal, hidden=m.hybrid_hidden, **common).fit(U, Y, rows=rows)
     est, tgt = online.estimates_[n_before:], online.targets_[n_before:]
-    return {"online": online, "narx": narx, "hybrid": hybrid, "data": (U, Y),
+    return {"online": online, "narx": narx, "hybrid": hybrid, "data": (U, Y), "learn_from": source,
             "online_snr_db": snr(tgt, est).tolist() if len(tgt) else [],
             "excitation_tracking": tracking_errors(res["ref.pose"], res["plant.pose"])}
 
@@ -237,10 +256,10 @@ def _controller(ctrl, ident, robot, opts, test, id_path, payload, nominal, tmp_d
     gamma = m.adapt_learning_rate
     if ctrl == "pd+narx":
         return None, InverseModelBlock("narx", layout, network=ident["narx"].feature_model_, learning_rate=gamma,
-                                       learn_from=m.learn_from, rate=m.rate, u0=u0)
+                                       learn_from=ident["learn_from"], rate=m.rate, u0=u0)
     if ctrl == "pd+hybrid":
         return None, InverseModelBlock("hybrid", layout, network=ident["hybrid"].residual_,
-                                       physics=(robot, nominal), learning_rate=gamma, learn_from=m.learn_from,
+                                       physics=(robot, nominal), learning_rate=gamma, learn_from=ident["learn_from"],
                                        rate=m.rate, u0=u0)
     raise ValueError(f"unknown controller {ctrl!r}; controllers are {list(CONTROLLERS)}")
 
@@ -277,8 +296,8 @@ def model_based_control(out=None, *, robot=None, t_end=None, fmi_version: int = 
         bad = [v for v in given if v not in known]
         if bad or not given:
             raise ValueError(f"{what} must be a non-empty subset of {list(known)}, got {given!r}")
-    if opts.models.learn_from not in ("measured", "reference"):
-        raise ValueError(f"models.learn_from must be 'measured' or 'reference', got {opts.models.learn_from!r}")
+    if opts.models.learn_from not in ("auto", "measured", "reference"):
+        raise ValueError(f"models.learn_from must be 'auto', 'measured' or 'reference', got {opts.models.learn_from!r}")
     robot = default_robot(robot)
     excs, test = scenario_trajectories(robot, opts)
     plant_path, id_path = pgk6_fmus(robot, fmi_version)
@@ -292,7 +311,7 @@ def model_based_control(out=None, *, robot=None, t_end=None, fmi_version: int = 
                "excitation": {"method": opts.excitation_method, "trajectories": [e.name for e in excs],
                               "duration_s": float(sum(e.t[-1] for e in excs)), "condition": conds,
                               "segments": opts.excitation.segments},
-               "layout": _layout(opts).to_dict(), "options": asdict(opts),
+               "layout": {**_layout(opts).to_dict(), "noise_gain": noise_gain(_layout(opts))}, "options": asdict(opts),
                "pd_design": {"method": opts.method, "poles_abs_min": float(np.min(np.abs(gains.poles))),
                              "poles_abs_max": float(np.max(np.abs(gains.poles)))},
                "rms": {}, "identification": {}, "runs": {}, "controllers": controllers, "variants": variants}
@@ -312,7 +331,7 @@ def model_based_control(out=None, *, robot=None, t_end=None, fmi_version: int = 
             export_onnx(ident["narx"].model_, vdir / "model.onnx", dtype="float64")
             ident["hybrid"].save(vdir / "hybrid.json")
             summary["identification"][variant] = {
-                "payload_kg": payload, "online_snr_db": ident["online_snr_db"],
+                "payload_kg": payload, "learn_from": ident["learn_from"], "online_snr_db": ident["online_snr_db"],
                 "online_snr_med_db": float(np.mean(ident["online_snr_db"])) if ident["online_snr_db"] else None,
                 "excitation_tracking_pd": ident["excitation_tracking"],
                 "samples": int(sum(len(y) for y in ident["data"][1]))}
@@ -442,7 +461,8 @@ def _summary_lines(s: dict, opts: ControlOptions) -> list[str]:
              f"condition numbers of the base-parameter regression {conds}) tracked "
              f"by PD alone on the actual plant of each variant: regressor of {lay['pose_lags']} pose lags"
              + (f" and {lay['velocity_lags']} measured-velocity lags" if lay["velocity_lags"] else "")
-             + f" at {lay['sample_time'] * 1e3:g} ms, no force lags; identification from the {m.learn_from} motion.",
+             + f" at {lay['sample_time'] * 1e3:g} ms, no force lags; identified from the "
+             + ", ".join(f"{s['identification'][v]['learn_from']} motion ({v})" for v in s["variants"]) + ".",
              "", "Tracking RMS error, position [mm] / orientation [mrad]:", "",
              "| variant | " + " | ".join(ctrls) + " |", "|---|" + "---:|" * len(ctrls)]
     for v in s["variants"]:
@@ -456,6 +476,12 @@ def _summary_lines(s: dict, opts: ControlOptions) -> list[str]:
               f"{opts.payload_extra:g} kg heavier than the nominal models assume. The on-line learners use gamma = "
               f"{m.online_learning_rate:g} (from scratch) and {m.adapt_learning_rate:g} (the batch models, during "
               "the tracking run)."]
+    g = lay["noise_gain"]
+    if g["acceleration_per_s2"] is not None and "noise" in s["variants"] and m.learn_from == "auto":
+        lines += ["", f"The regressor's backward differences turn the pose noise of {opts.noise_std:g} m into "
+                  f"{opts.noise_std * g['velocity_per_s']:.3g} m/s of velocity and "
+                  f"{opts.noise_std * g['acceleration_per_s2']:.3g} m/s2 of acceleration noise (standard deviations), "
+                  "which is why `auto` identifies from the reference when the sensors are noisy."]
     lines += ["", "Targets (computed from the runs above):", ""]
     t = s["targets"]
     if "nominal" in t:
@@ -489,25 +515,37 @@ def _summary_lines(s: dict, opts: ControlOptions) -> list[str]:
     return lines
 
 
-def _plot_errors(out, traces: dict) -> None:
-    """Position and orientation error norms over time, one row per variant, one colour per controller."""
+def _running_rms(e: np.ndarray, window: int) -> np.ndarray:
+    """RMS of ``e`` over the last ``window`` samples (fewer at the start)."""
+    c = np.concatenate([[0.0], np.cumsum(e * e)])
+    k = np.arange(1, e.size + 1)
+    lo = np.maximum(k - window, 0)
+    return np.sqrt((c[k] - c[lo]) / (k - lo))
+
+
+def _plot_errors(out, traces: dict, window_s: float = 0.1) -> None:
+    """Running RMS (over ``window_s``) of the position and orientation error norms, one row per variant, one colour
+    per controller: the RMS hides the 10 ms ripple of the sampled feedforwards and the sensor noise."""
     colours = {c: PALETTE[i % len(PALETTE)] for i, c in enumerate(CONTROLLERS)}
     styles = {c: ("--" if c in ("pd+ct", "pd+ct-nominal") else "-") for c in CONTROLLERS}
-    fig, axes = new_figure(len(traces), 2, figsize=(12, 2.8 * len(traces)), sharex=True, squeeze=False)
+    fig, axes = new_figure(len(traces), 2, figsize=(12, 2.9 * len(traces)), sharex=True, squeeze=False)
     for row, (variant, runs) in enumerate(traces.items()):
         for ctrl, (t, ep, eo) in runs.items():
-            kw = dict(lw=0.8, color=colours[ctrl], ls=styles[ctrl], label=ctrl)
-            axes[row, 0].semilogy(t, np.maximum(ep, 1e-9) * 1e3, **kw)
-            axes[row, 1].semilogy(t, np.maximum(eo, 1e-9) * 1e3, **kw)
-        axes[row, 0].set_ylabel(f"{variant}\n|position error| [mm]", fontsize=8)
-        axes[row, 1].set_ylabel(f"{variant}\n|orientation error| [mrad]", fontsize=8)
+            w = max(1, int(round(window_s / (t[1] - t[0])))) if t.size > 1 else 1
+            kw = dict(lw=1.2, color=colours[ctrl], ls=styles[ctrl], label=ctrl)
+            axes[row, 0].semilogy(t, np.maximum(_running_rms(ep, w), 1e-9) * 1e3, **kw)
+            axes[row, 1].semilogy(t, np.maximum(_running_rms(eo, w), 1e-9) * 1e3, **kw)
+        axes[row, 0].set_ylabel(f"{variant}\nposition error [mm]", fontsize=8)
+        axes[row, 1].set_ylabel(f"{variant}\norientation error [mrad]", fontsize=8)
         for ax in axes[row]:
             ax.grid(alpha=0.3)
-    axes[0, 1].legend(fontsize=7, ncol=2)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
-    fig.suptitle("Tracking error norms on the test trajectory")
-    fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    fig.suptitle(f"Tracking error on the test trajectory: norm of the position and orientation error, RMS over "
+                 f"{window_s * 1e3:g} ms")
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
     save_figure(fig, out / "tracking_error.png", dpi=110)
 
 
@@ -534,7 +572,7 @@ def _plot_rms(out, s: dict) -> None:
 
 
 def _plot_snr(out, ev: dict) -> None:
-    fig, ax = new_figure(figsize=(10, 4))
+    fig, ax = new_figure(figsize=(10, 5))
     x = np.arange(len(ev["tests"]))
     labels = list(ev["models"])
     width = 0.8 / len(labels)
@@ -546,7 +584,7 @@ def _plot_snr(out, ev: dict) -> None:
     ax.set_ylabel("free-run SNR_med [dB]")
     ax.set_xlabel("test trajectory (the paper's, inverse-dynamics data)")
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.15), frameon=False)
     fig.tight_layout()
     save_figure(fig, out / "snr_test_trajectories.png", dpi=110)
 

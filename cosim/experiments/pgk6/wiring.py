@@ -69,8 +69,8 @@ def pick_trajectory(trajs, index, name: str):
 
 
 def reference_source(traj, t_end: float | None):
-    """The trajectory as the source block ``ref`` (ports ``pose``, ``vel``, ``acc``, ``Qm``) and the run
-    length: ``t_end`` (s), or the whole trajectory when None.
+    """The trajectory as the source block ``ref`` (ports ``pose``, ``vel``, ``acc``, ``Qm`` and ``pose_vel``, the
+    pose and velocity as one port) and the run length: ``t_end`` (s), or the whole trajectory when None.
 
     Raises
     ------
@@ -80,8 +80,11 @@ def reference_source(traj, t_end: float | None):
     t_end = float(traj.t[-1]) if t_end is None else float(t_end)
     if not (0 < t_end <= traj.t[-1] + 1e-12):
         raise ValueError(f"t_end must be in (0, {traj.t[-1]}] s (the trajectory length), got {t_end}")
-    return TableSource("ref", traj.t, {"pose": traj.pose, "vel": traj.vel, "acc": traj.acc, "Qm": traj.Qm},
-                       units={"pose": POSE_UNITS, "vel": VEL_UNITS, "acc": ACC_UNITS, "Qm": "N"}), t_end
+    # pose_vel: the channels of a NARX that takes the velocity too, as one port
+    return TableSource("ref", traj.t, {"pose": traj.pose, "vel": traj.vel, "acc": traj.acc, "Qm": traj.Qm,
+                                       "pose_vel": np.hstack([traj.pose, traj.vel])},
+                       units={"pose": POSE_UNITS, "vel": VEL_UNITS, "acc": ACC_UNITS, "Qm": "N",
+                              "pose_vel": POSE_UNITS + VEL_UNITS}), t_end
 
 
 def plant_block(path, traj, payload: float, name: str = "plant") -> FMUBlock:
@@ -115,12 +118,17 @@ def computed_torque_feedforward(path, payload: float) -> Feedforward:
 
 
 def narx_feedforward(onnx_path, traj, *, feedback: str, rate: int) -> Feedforward:
-    """An identified NARX network (ONNX) fed by the reference pose: with ``feedback="measured"`` its
-    force lags are the applied forces, with ``"free-run"`` its own estimates."""
+    """An identified NARX network (ONNX) fed by the reference pose (and velocity, if the network takes 12 channels):
+    with ``feedback="measured"`` its force lags are the applied forces, with ``"free-run"`` its own estimates."""
     from cosim.identification.blocks import NarxOnnxBlock
 
-    narx = NarxOnnxBlock(onnx_path, "narx", feedback=feedback, u0=traj.pose[0], y0=traj.Qm[0], rate=rate)
-    return narx, [("ref.pose", "u")] + ([("ctrl.Qm", "y_meas")] if feedback == "measured" else []), "y_hat"
+    from cosim.identification.onnx import load_onnx
+
+    with_vel = load_onnx(onnx_path).spec.n_inputs == 12  # a network that takes the velocity too
+    u0 = np.concatenate([traj.pose[0], traj.vel[0]]) if with_vel else traj.pose[0]
+    narx = NarxOnnxBlock(onnx_path, "narx", feedback=feedback, u0=u0, y0=traj.Qm[0], rate=rate)
+    src = "ref.pose_vel" if with_vel else "ref.pose"
+    return narx, [(src, "u")] + ([("ctrl.Qm", "y_meas")] if feedback == "measured" else []), "y_hat"
 
 
 def closed_loop(plant: Block, gains: PDGains, ref: Block, *, ff: Feedforward | None = None,
