@@ -36,7 +36,7 @@ from cosim.io import atomic_output_dir, new_figure, output_path, save_figure, wr
 from cosim.io.plots import PALETTE
 from cosim.runtime.results import tracking_rms
 
-__all__ = ["ControlOptions", "ModelOptions", "CONTROLLERS", "VARIANTS", "EXCITATIONS", "TARGETS", "model_based_control",
+__all__ = ["ControlOptions", "ModelOptions", "CONTROLLERS", "CONTROLLER_COLOURS", "VARIANTS", "EXCITATIONS", "TARGETS", "model_based_control",
            "identify_feedforwards", "scenario_trajectories", "tracking_errors", "LEARNING_CONTROLLERS"]
 
 NAME = "model-based-control"
@@ -54,6 +54,10 @@ EXCITATIONS = ("optimised", "multisine", "both")
 #: noise, one no worse than PD in both; free-run SNR_med of eq. (6) at least the paper's 44.5 dB on each of the
 #: five test trajectories.
 TARGETS = {"nominal_ratio_to_pd": 0.2, "snr_threshold_db": 44.5}
+#: One colour per controller in every figure (Okabe-Ito, :data:`cosim.io.plots.PALETTE`; its yellow is left out, too
+#: faint for a line on white).
+CONTROLLER_COLOURS = dict(zip(CONTROLLERS, (PALETTE[0], PALETTE[1], PALETTE[2], PALETTE[7], PALETTE[5], PALETTE[3],
+                                            PALETTE[6])))
 _DESCRIPTIONS = {
     "pd": "PD alone (the gravity-balancing forces at home as its constant feedforward)",
     "pd+ct": "computed torque, the exact model (the actual payload)",
@@ -91,7 +95,7 @@ class ModelOptions:
     decimate: int = 4
     online_hidden: int = 10
     online_learning_rate: float = 0.05
-    adapt_learning_rate: float = 0.005
+    adapt_learning_rate: float = 0.002
     learn_from: str = "auto"
     passes: int = 1
     seed: int = 1
@@ -526,7 +530,7 @@ def _running_rms(e: np.ndarray, window: int) -> np.ndarray:
 def _plot_errors(out, traces: dict, window_s: float = 0.1) -> None:
     """Running RMS (over ``window_s``) of the position and orientation error norms, one row per variant, one colour
     per controller: the RMS hides the 10 ms ripple of the sampled feedforwards and the sensor noise."""
-    colours = {c: PALETTE[i % len(PALETTE)] for i, c in enumerate(CONTROLLERS)}
+    colours = CONTROLLER_COLOURS
     styles = {c: ("--" if c in ("pd+ct", "pd+ct-nominal") else "-") for c in CONTROLLERS}
     fig, axes = new_figure(len(traces), 2, figsize=(12, 2.9 * len(traces)), sharex=True, squeeze=False)
     for row, (variant, runs) in enumerate(traces.items()):

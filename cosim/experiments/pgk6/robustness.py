@@ -22,9 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from cosim.experiments.pgk6.excitation import ExcitationOptions
-from cosim.experiments.pgk6.model_based_control import CONTROLLERS, ControlOptions, ModelOptions
+from cosim.experiments.pgk6.model_based_control import CONTROLLER_COLOURS, CONTROLLERS, ControlOptions, ModelOptions
 from cosim.io import atomic_output_dir, new_figure, output_path, save_figure, write_json, write_markdown
-from cosim.io.plots import PALETTE
 
 __all__ = ["SweepOptions", "robustness_sweep", "sweep_task", "SWEEP_CONTROLLERS"]
 
@@ -211,7 +210,7 @@ def _lines(s: dict) -> list[str]:
 def _plot(tmp, s: dict) -> None:
     """RMS against the payload: position and orientation, one row per noise level, one colour per controller."""
     ctrls, pays, levels = s["controllers"], np.asarray(s["payloads_kg"]), list(s["rms"])
-    colours = {c: PALETTE[CONTROLLERS.index(c) % len(PALETTE)] for c in ctrls}
+    colours = CONTROLLER_COLOURS
     markers = dict(zip(CONTROLLERS, "os^vDPX"))
     fig, axes = new_figure(len(levels), 2, figsize=(11, 3.0 * len(levels)), sharex=True, squeeze=False)
     for row, lvl in enumerate(levels):
