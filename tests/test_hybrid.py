@@ -126,9 +126,14 @@ def test_hybrid_round_trips_through_its_file_and_refuses_another_robot(tmp_path,
 
 
 @pytest.fixture(scope="module")
-def hybrid_fmu():
+def hybrid_fmus():
     _, _, _, hyb = _trained("hybrid")
-    return hyb.export_fmus("test", fmi_versions=(2,))["HYBRID_test_fmi2"]
+    return hyb.export_fmus("test", fmi_versions=(2, 3))
+
+
+@pytest.fixture(scope="module")
+def hybrid_fmu(hybrid_fmus):
+    return hybrid_fmus["HYBRID_test_fmi2"]
 
 
 def _run_fmu(path, pose, start, params=None):
@@ -151,17 +156,19 @@ def _run_fmu(path, pose, start, params=None):
     return np.array(out)
 
 
-def test_hybrid_fmu_validates_and_predicts_as_the_python_model(hybrid_fmu):
+@pytest.mark.parametrize("version", [2, 3])
+def test_hybrid_fmu_validates_and_predicts_as_the_python_model(hybrid_fmus, version):
     """The generated C of physics + network in one FMU equals the Python hybrid model (physics through the robot's
     compiled C, network through numpy), and its payload parameter changes the physics as the model's would."""
     from fmpy.validation import validate_fmu
 
+    path = hybrid_fmus[f"HYBRID_test_fmi{version}"]
     robot, tr, _, hyb = _trained("hybrid")
-    assert validate_fmu(str(hybrid_fmu)) == []
-    got = _run_fmu(hybrid_fmu, tr.pose, tr.pose[0])
+    assert validate_fmu(str(path)) == []
+    got = _run_fmu(path, tr.pose, tr.pose[0])
     np.testing.assert_allclose(got[3:, :6], hyb.predict(tr.pose), rtol=1e-10, atol=1e-9)
     np.testing.assert_allclose(got[3:, 6:], hyb.physics(tr.pose), rtol=1e-10, atol=1e-9)
-    heavy = _run_fmu(hybrid_fmu, tr.pose[:50], tr.pose[0], {"payload_mass": 5.0})
+    heavy = _run_fmu(path, tr.pose[:50], tr.pose[0], {"payload_mass": 5.0})
     pose, vel, acc = hyb.layout.motion(tr.pose[:50])
     np.testing.assert_allclose(heavy[3:, 6:], robot.inverse_dynamics(pose, vel, acc, payload_mass=5.0), rtol=1e-10,
                                atol=1e-9)

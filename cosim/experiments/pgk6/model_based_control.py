@@ -3,11 +3,13 @@ keep adapting on-line while they track; against PD alone and computed torque wit
 
 Per variant (nominal plant, sensor noise, a heavier payload than the models assume):
 
-1. **Identification on excitation data.** The ``PGK6_Plant`` FMU tracks the excitation trajectory
-   (:mod:`cosim.experiments.pgk6.excitation`, a Fourier series optimised for the condition number of the
-   regression) under PD alone. An :class:`~cosim.identification.adaptive.InverseModelBlock` listens and learns
-   the inverse model from scratch by the paper's estimation-and-identification algorithm (on-line, one
-   back-propagation step per sample); the measured motion and the applied forces are recorded.
+1. **Identification on excitation data.** The ``PGK6_Plant`` FMU tracks the excitation trajectories
+   (:mod:`cosim.experiments.pgk6.excitation`: by default the Fourier series optimised for the condition number of
+   the regression, then the random multisine) under PD alone. An
+   :class:`~cosim.identification.adaptive.InverseModelBlock` listens and learns the inverse model from scratch by
+   the paper's estimation-and-identification algorithm (on-line, one back-propagation step per sample); the
+   motion and the applied forces are recorded (the measured motion, or the reference where the sensors are noisy:
+   :attr:`ModelOptions.learn_from`).
 2. **Batch identification** on the recorded samples (Levenberg-Marquardt): a NARX network of pose lags
    (``n_qp = 4``, ``n_Q = 0``: the lags carry velocity and acceleration, :class:`symbolic.pgk6.hybrid.MotionLayout`)
    and the hybrid model, the nominal physics plus a NARX residual (:class:`~cosim.identification.hybrid.HybridModel`).
@@ -36,8 +38,9 @@ from cosim.io import atomic_output_dir, new_figure, output_path, save_figure, wr
 from cosim.io.plots import PALETTE
 from cosim.runtime.results import tracking_rms
 
-__all__ = ["ControlOptions", "ModelOptions", "CONTROLLERS", "CONTROLLER_COLOURS", "VARIANTS", "EXCITATIONS", "TARGETS", "model_based_control",
-           "identify_feedforwards", "scenario_trajectories", "tracking_errors", "LEARNING_CONTROLLERS"]
+__all__ = ["ControlOptions", "ModelOptions", "CONTROLLERS", "CONTROLLER_COLOURS", "VARIANTS", "EXCITATIONS", "TARGETS",
+           "model_based_control", "identify_feedforwards", "scenario_trajectories", "tracking_errors", "learn_source",
+           "noise_gain", "LEARNING_CONTROLLERS"]
 
 NAME = "model-based-control"
 CONTROLLERS = ("pd", "pd+ct", "pd+ct-nominal", "pd+narx-online", "pd+narx", "pd+narx-onnx", "pd+hybrid")
