@@ -8,6 +8,7 @@ from cosim.experiments.pgk6 import inverse_dynamics_data, model_based_control, o
 from cosim.experiments.pgk6.inverse_dynamics_data import wiring as _wiring_a
 from cosim.experiments.pgk6.model_based_control import wiring as _wiring_c
 from cosim.experiments.pgk6.online_identification import wiring as _wiring_b
+from cosim.experiments.pgk6.robustness import robustness_sweep
 
 __all__ = ["SCENARIOS", "run_scenario", "scenario_wiring"]
 
@@ -16,6 +17,7 @@ _FUNCTIONS = {
     "inverse-dynamics-data": inverse_dynamics_data,
     "online-identification": online_identification,
     "model-based-control": model_based_control,
+    "robustness": robustness_sweep,
     "pam-feedforward": pam_feedforward,
 }
 SCENARIOS = tuple(_FUNCTIONS)

@@ -4,8 +4,10 @@ Every 6-PGK scenario builds its :class:`~cosim.runtime.system.System` from these
 
 ``ref`` (:func:`reference_source`) -> ``ctrl`` (the PD block of :mod:`cosim.control.pd`) -> ``plant``
 (:func:`plant_block`) -> [``sensor`` (:func:`noise_block`)] -> back to ``ctrl``, with an optional
-feedforward into ``ctrl.ff`` (:func:`computed_torque_feedforward`, :func:`narx_feedforward`) and an
-optional on-line identifier listening to the measured pose and the applied forces.
+feedforward into ``ctrl.ff`` (:func:`computed_torque_feedforward`, :func:`narx_feedforward`), an
+optional on-line identifier listening to the measured pose and the applied forces, and an optional inverse model
+in the loop (:class:`cosim.identification.adaptive.InverseModelBlock`) that learns from them and may be the
+feedforward itself.
 """
 
 from __future__ import annotations
@@ -67,8 +69,8 @@ def pick_trajectory(trajs, index, name: str):
 
 
 def reference_source(traj, t_end: float | None):
-    """The trajectory as the source block ``ref`` (ports ``pose``, ``vel``, ``acc``, ``Qm``) and the run
-    length: ``t_end`` (s), or the whole trajectory when None.
+    """The trajectory as the source block ``ref`` (ports ``pose``, ``vel``, ``acc``, ``Qm`` and ``pose_vel``, the
+    pose and velocity as one port) and the run length: ``t_end`` (s), or the whole trajectory when None.
 
     Raises
     ------
@@ -78,8 +80,11 @@ def reference_source(traj, t_end: float | None):
     t_end = float(traj.t[-1]) if t_end is None else float(t_end)
     if not (0 < t_end <= traj.t[-1] + 1e-12):
         raise ValueError(f"t_end must be in (0, {traj.t[-1]}] s (the trajectory length), got {t_end}")
-    return TableSource("ref", traj.t, {"pose": traj.pose, "vel": traj.vel, "acc": traj.acc, "Qm": traj.Qm},
-                       units={"pose": POSE_UNITS, "vel": VEL_UNITS, "acc": ACC_UNITS, "Qm": "N"}), t_end
+    # pose_vel: the channels of a NARX that takes the velocity too, as one port
+    return TableSource("ref", traj.t, {"pose": traj.pose, "vel": traj.vel, "acc": traj.acc, "Qm": traj.Qm,
+                                       "pose_vel": np.hstack([traj.pose, traj.vel])},
+                       units={"pose": POSE_UNITS, "vel": VEL_UNITS, "acc": ACC_UNITS, "Qm": "N",
+                              "pose_vel": POSE_UNITS + VEL_UNITS}), t_end
 
 
 def plant_block(path, traj, payload: float, name: str = "plant") -> FMUBlock:
@@ -113,20 +118,33 @@ def computed_torque_feedforward(path, payload: float) -> Feedforward:
 
 
 def narx_feedforward(onnx_path, traj, *, feedback: str, rate: int) -> Feedforward:
-    """An identified NARX network (ONNX) fed by the reference pose: with ``feedback="measured"`` its
-    force lags are the applied forces, with ``"free-run"`` its own estimates."""
+    """An identified NARX network (ONNX) fed by the reference pose (and velocity, if the network takes 12 channels):
+    with ``feedback="measured"`` its force lags are the applied forces, with ``"free-run"`` its own estimates."""
     from cosim.identification.blocks import NarxOnnxBlock
 
-    narx = NarxOnnxBlock(onnx_path, "narx", feedback=feedback, u0=traj.pose[0], y0=traj.Qm[0], rate=rate)
-    return narx, [("ref.pose", "u")] + ([("ctrl.Qm", "y_meas")] if feedback == "measured" else []), "y_hat"
+    from cosim.identification.onnx import load_onnx
+
+    with_vel = load_onnx(onnx_path).spec.n_inputs == 12  # a network that takes the velocity too
+    u0 = np.concatenate([traj.pose[0], traj.vel[0]]) if with_vel else traj.pose[0]
+    narx = NarxOnnxBlock(onnx_path, "narx", feedback=feedback, u0=u0, y0=traj.Qm[0], rate=rate)
+    src = "ref.pose_vel" if with_vel else "ref.pose"
+    return narx, [(src, "u")] + ([("ctrl.Qm", "y_meas")] if feedback == "measured" else []), "y_hat"
 
 
 def closed_loop(plant: Block, gains: PDGains, ref: Block, *, ff: Feedforward | None = None,
-                noise: Block | None = None, ident: Block | None = None, extra=()) -> System:
+                noise: Block | None = None, ident: Block | None = None, extra=(), learner: Block | None = None,
+                learner_ff: bool = False) -> System:
     """The PD loop around ``plant`` tracking ``ref``: with ``ff`` a feedforward into the PD block,
     ``noise`` between the plant and the measured signals, ``ident`` an identifier whose input ``u``
-    is the measured pose and output ``y`` the applied force."""
-    ctrl = pd_block("ctrl", gains, feedforward=ff is not None)
+    is the measured pose and output ``y`` the applied force.
+
+    ``learner`` is an inverse model in the loop (:class:`cosim.identification.adaptive.InverseModelBlock`): its
+    reference ports (``pose_ref``, ``vel_ref``) are fed by ``ref``, its measured ports (``pose_meas``,
+    ``vel_meas``) by the measured signals and ``y`` by the applied force, where it has them; with
+    ``learner_ff`` its ``y_hat`` is the feedforward (``ff`` must then be None)."""
+    if learner_ff and (learner is None or ff is not None):
+        raise ValueError("learner_ff needs a learner and no other feedforward")
+    ctrl = pd_block("ctrl", gains, feedforward=ff is not None or learner_ff)
     blocks = [ref, plant, ctrl, *extra]
     conns = [("ref.pose", "ctrl.pose_ref"), ("ref.vel", "ctrl.vel_ref"), ("ctrl.Qm", "plant.Qm")]
     meas_pose, meas_vel = "plant.pose", "plant.vel"
@@ -143,4 +161,12 @@ def closed_loop(plant: Block, gains: PDGains, ref: Block, *, ff: Feedforward | N
     if ident is not None:
         blocks.append(ident)
         conns += [(meas_pose, f"{ident.name}.u"), ("ctrl.Qm", f"{ident.name}.y")]
+    if learner is not None:
+        blocks.append(learner)
+        have = {p.name for p in learner.inputs}
+        sources = {"pose_ref": "ref.pose", "vel_ref": "ref.vel", "pose_meas": meas_pose, "vel_meas": meas_vel,
+                   "y": "ctrl.Qm"}
+        conns += [(src, f"{learner.name}.{port}") for port, src in sources.items() if port in have]
+        if learner_ff:
+            conns.append((f"{learner.name}.y_hat", "ctrl.ff"))
     return System(blocks, conns)
