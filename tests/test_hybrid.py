@@ -149,10 +149,10 @@ def _run_fmu(path, pose, start, params=None):
         iv = vrs(md, names)
         ov = vrs(md, [f"Qm_{i}" for i in range(1, 7)] + [f"Qm_model_{i}" for i in range(1, 7)])
         out = []
-        for k, p in enumerate(pose):
+        for k, p in enumerate(pose):  # the held outputs: y(k) of the inputs at t_k, computed by the doStep from t_k
             set_real(fmu, md, iv, list(p))
-            out.append(get_real(fmu, md, ov))
             fmu.doStep(currentCommunicationPoint=0.01 * k, communicationStepSize=0.01)
+            out.append(get_real(fmu, md, ov))
     return np.array(out)
 
 
@@ -175,7 +175,8 @@ def test_hybrid_fmu_validates_and_predicts_as_the_python_model(hybrid_fmus, vers
 
 
 def test_hybrid_fmu_drops_in_as_a_block_of_the_master(hybrid_fmu):
-    """As an FMUBlock at 10 ms fed by the trajectory source, the FMU gives the Python model's forces."""
+    """As an FMUBlock at 10 ms fed by the trajectory source, the FMU gives the Python model's forces, one sample
+    later (held outputs)."""
     from cosim.runtime.blocks import FMUBlock, TableSource
     from cosim.runtime.system import System
 
@@ -187,7 +188,9 @@ def test_hybrid_fmu_drops_in_as_a_block_of_the_master(hybrid_fmu):
     src = TableSource("ref", tr.t, {"pose": tr.pose}, units={"pose": ("m", "m", "m", "rad", "rad", "rad")})
     res = System([src, blk], [("ref.pose", "hyb.pose")]).run(t_end=2.0, h=1e-3, record=["hyb.Qm"])
     got = res["hyb.Qm"][::10]
-    np.testing.assert_allclose(got[3:201], hyb.predict(tr.pose)[:198], rtol=1e-9, atol=1e-8)
+    # the held outputs: the estimate of sample k (k >= 3, a full delay line) is computed by the doStep from t_k and
+    # recorded at t_(k+1), the one-sample delay of every discrete-time FMU of the toolkit
+    np.testing.assert_allclose(got[4:201], hyb.predict(tr.pose)[:197], rtol=1e-9, atol=1e-8)
 
 
 def test_inverse_model_block_in_the_loop_is_the_python_model_and_learns(robot):

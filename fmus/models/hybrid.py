@@ -6,9 +6,11 @@ network, composed in one Function and generated as C by the generic pipeline (:c
 with ``sample_period``):
 
 - inputs: the newest channel sample, ``pose_X .. pose_theta`` [m, rad] (and ``vel_X .. vel_theta`` [m/s, rad/s]
-  when the layout has a velocity channel), with direct feedthrough;
+  when the layout has a velocity channel);
 - outputs: ``Qm_1 .. Qm_6`` [N], the hybrid estimate, and its two parts ``Qm_model_1 ..`` and
-  ``Qm_residual_1 ..``;
+  ``Qm_residual_1 ..``: held discrete outputs, like those of every discrete-time FMU of :mod:`fmus.model`. The
+  ``doStep`` from ``t_k`` computes the estimate of sample ``k`` from the inputs set at ``t_k``; it is read after
+  that step. As a feedforward, feed the reference one sample ahead (it is known in advance) to cancel the delay;
 - state: the delay line of the older samples (``pose_X_lag1`` ...), shifted once per sample instant
   ``t_k = t_start + k*Ts`` by ``doStep``; it starts at rest at the robot's home pose;
 - tunable parameters of the physics part: ``payload_mass`` [kg] (start: the model's), ``viscous_i`` [N s/m]

@@ -65,7 +65,7 @@ class Robot:
     each one works on arrays of its own, and the compiled evaluators copy single samples through
     buffers private to the calling thread (:class:`fmus.codegen.CompiledFunction`). A sample gives
     the same bits whether it is evaluated alone, in a batch, or in any chunk of a batch, in any
-    thread. The compiled C runs without the GIL (ctypes releases it), so threads working on chunks
+    thread. The compiled C runs without the GIL (its foreign-function call releases it), so threads working on chunks
     of a batch run in parallel. A pickled Robot leaves its evaluators behind (they hold loaded C);
     the copy makes its own on first use.
 
@@ -100,7 +100,7 @@ class Robot:
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         del state["_build_lock"]
-        state["_evaluators"] = None  # loaded C (ctypes) does not pickle; rebuilt from the cache on first use
+        state["_evaluators"] = None  # a loaded C library does not pickle; rebuilt from the cache on first use
         return state
 
     def __setstate__(self, state: dict) -> None:
