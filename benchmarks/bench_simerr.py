@@ -54,7 +54,8 @@ def onnx_free_run(path, u, y):
     import onnx
     import onnxruntime as ort
 
-    meta = {p.key: json.loads(p.value) for p in onnx.load(str(path)).metadata_props}
+    meta = {p.key: p.value if p.key in ("format", "activation", "dtype") else json.loads(p.value)
+            for p in onnx.load(str(path)).metadata_props}  # the README's rule: those are plain strings
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     k0, cols, n_u = meta["max_lag"], meta["sample_columns"], len(meta["input_names"])
     s = np.zeros((len(u), n_u + len(meta["output_names"])))

@@ -55,6 +55,7 @@ def test_identify_writes_validated_model(csv_file, tmp_path):
     assert "Training range" in report and "Validation range" in report
     assert "SNR one-step" in report and "SNR free-run" in report
     assert "Training samples 0:300, validation samples 300:500" in report
+    assert "## ONNX interface" in report and "| `regressor` | input | float | batch x " in report
     # the validation one-step SNR of the report is the model's
     s = model.score(U[300:], Y[300:])
     assert f"{s['one_step'].snr_med_db:.2f}" in report and f"{s['free_run'].snr_med_db:.2f}" in report
@@ -213,7 +214,8 @@ def test_parallel_training_defaults_and_flags(csv_file, tmp_path):
     assert run(common + ["--training", "parallel", "--out", tmp_path / "s"]) == 0
     ss = NeuralStateSpace.load(tmp_path / "s" / "model.json")
     assert ss.get_params()["method"] == "lbfgs" and ss.nx_ == 2
-    assert "Neural state-space identification" in (tmp_path / "s" / "report.md").read_text()
+    report = (tmp_path / "s" / "report.md").read_text()
+    assert "Neural state-space identification" in report and "| `state` | input | float | 1 x 2 |" in report
     assert run(common + ["--training", "parallel", "--model", "narx", "--out", tmp_path / "a"]) == 0
     model = NARX.load(tmp_path / "a" / "model.json")
     hp = model.get_params()

@@ -214,7 +214,8 @@ def test_onnx_free_run_from_metadata_alone(residual_model, tmp_path):
 
     model, u, y = residual_model
     path = export_onnx(model, tmp_path / "m.onnx", dtype="float64")
-    meta = {p.key: json.loads(p.value) for p in onnx.load(str(path)).metadata_props}
+    meta = {p.key: p.value if p.key in ("format", "activation", "dtype") else json.loads(p.value)
+            for p in onnx.load(str(path)).metadata_props}  # the README's rule: those are plain strings
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     k0, columns = meta["max_lag"], meta["sample_columns"]
     n_u = len(meta["input_names"])

@@ -15,6 +15,7 @@ import zipfile
 from cosim.cli import fmu as _fmu
 from cosim.cli import identify as _identify
 from cosim.cli import model as _model
+from cosim.cli import onnx as _onnx
 from cosim.cli import pam as _pam
 from cosim.cli import run as _run
 from cosim.cli import ssp as _ssp
@@ -24,7 +25,7 @@ __all__ = ["main", "build_parser"]
 
 # Each command module exposes ``add_parser(subparsers)`` and sets ``func`` on
 # its parsers; adding a command group is one line here.
-_COMMAND_MODULES = [_model, _fmu, _identify, _run, _pam, _ssp]
+_COMMAND_MODULES = [_model, _fmu, _identify, _run, _pam, _ssp, _onnx]
 #: The packages whose log lines the command shows.
 _LOGGERS = ("cosim", "fmus", "symbolic")
 #: Errors that a user's input causes: reported by their message alone.

@@ -12,8 +12,8 @@ channel moves little around a large mean (``Z`` around 0.55 m). The output scali
 into the last layer, ``W2' = scale_y W2``, ``b2' = offset_y + scale_y b2``. The RBF
 activation ``exp(-n^2)`` is ``Exp(Neg(Mul(n, n)))``. A network with the linear bypass adds
 ``Gemm(x_scaled, L')`` with ``L' = scale_y L`` to the output (node ``linear_bypass``).
-The regressor column order is that of :mod:`symbolic.narx.regressors`. Metadata (``metadata_props``,
-JSON values): ``format``, ``input_lags``, ``input_delay``, ``output_lags``, ``input_names``,
+The regressor column order is that of :mod:`symbolic.narx.regressors`. Metadata (``metadata_props``;
+``format``, ``activation`` and ``dtype`` are plain strings, the other values JSON): ``format``, ``input_lags``, ``input_delay``, ``output_lags``, ``input_names``,
 ``output_names``, ``input_units``, ``output_units``, ``regressor_columns``, ``activation``,
 ``hidden``, ``linear``, ``training_snr_db``, ``training_snr_med_db``, ``dtype``, and for running the
 file with no other code, ``max_lag`` and ``sample_columns``.
@@ -34,6 +34,7 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from cosim.identification.onnx_interface import decode_metadata, encode_metadata
 from cosim.io import atomic_write_bytes
 from symbolic.narx.regressors import RegressorSpec
 from symbolic.narx.schema import validate
@@ -140,7 +141,10 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
         initializer=inits,
     )
     onnx_model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
-                                   producer_name="pgk-cosim", doc_string="NARX network (eq. (5), 6-PGK paper)")
+                                   producer_name="pgk-cosim",
+                                   doc_string="NARX network (eq. (5), 6-PGK paper): regressor [batch, n] -> y_hat "
+                                              "[batch, n_y], raw SI units in and out; the column order is the "
+                                              "metadata 'regressor_columns' (JSON values)")
     onnx_model.ir_version = 8
     in_names = list(d.get("input_names") or [f"u{i + 1}" for i in range(spec.n_inputs)])
     out_names = list(d.get("output_names") or [f"y{i + 1}" for i in range(spec.n_outputs)])
@@ -165,7 +169,7 @@ def export_onnx(model, path, *, dtype: str = "float32", training_snr_db=None) ->
         "training_snr_med_db": float(np.mean(snr)) if snr else None,
         "dtype": dtype,
     }
-    helper.set_model_props(onnx_model, {k: json.dumps(v) for k, v in meta.items()})
+    helper.set_model_props(onnx_model, encode_metadata(meta))
     onnx.checker.check_model(onnx_model, full_check=True)
     return atomic_write_bytes(Path(path), onnx_model.SerializeToString())
 
@@ -224,15 +228,12 @@ def load_onnx(path, *, expect=None) -> OnnxNarx:
     except Exception as exc:
         raise ValueError(f"{path} fails onnx.checker: {exc}") from None
     props = {p.key: p.value for p in m.metadata_props}
-    try:  # a format that is no JSON is just not ours
-        fmt = json.loads(props["format"]) if "format" in props else None
-    except ValueError:
-        fmt = None
-    if fmt != ONNX_FORMAT:
+    fmt = props.get("format")
+    if fmt not in (ONNX_FORMAT, json.dumps(ONNX_FORMAT)):  # plain, or JSON in earlier exports
         raise ValueError(f"{path} is not a NARX export: metadata 'format' is {props.get('format')!r}, "
                          f"expected {ONNX_FORMAT!r}")
     try:
-        meta = {k: json.loads(v) for k, v in props.items()}
+        meta = decode_metadata(props)
         spec = RegressorSpec.from_lags(meta["input_lags"], meta["output_lags"], meta["input_delay"])
     except (KeyError, ValueError, TypeError) as exc:
         raise ValueError(f"{path} has broken NARX metadata: {exc}") from None

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.identification.metrics import score as _score
+from cosim.identification.onnx_interface import decode_metadata, encode_metadata
 from cosim.io import atomic_write_bytes
 from symbolic.narx.regressors import RegressorSpec
 from symbolic.narx.statespace import (SS_FORMAT, SS_VERSION, arx_state_space, initial_state_map, ss_loss_function,
@@ -347,7 +348,7 @@ def export_onnx_ss(model, path, *, dtype: str = "float32") -> Path:
     """Write a fitted :class:`NeuralStateSpace` (or its dict) as ONNX: ``(u[1, n_u], state[1, nx]) -> (y_hat, state_next)``.
 
     Raw units at the ports (scaling folded in), the state in the model's scaled units. Metadata
-    (JSON values): ``format``, ``input_names``, ``output_names``, ``input_units``, ``output_units``,
+    (``format`` and ``dtype`` plain strings, the rest JSON): ``format``, ``input_names``, ``output_names``, ``input_units``, ``output_units``,
     ``nx``, ``max_lag``, ``initial_state_map`` and ``initial_state_offset``, ``dtype``. Free run from the
     metadata alone: ``x = initial_state_map @ [s(k0-1), .., s(0)] + initial_state_offset`` with
     ``s = [u, y]`` the raw measured samples (``k0 = max_lag``); then for ``k = k0, ..``:
@@ -393,7 +394,9 @@ def export_onnx_ss(model, path, *, dtype: str = "float32") -> Path:
          helper.make_tensor_value_info("state_next", onnx_t, [1, m.nx])],
         initializer=[numpy_helper.from_array(np.asarray(v, dtype=np_t), k) for k, v in inits.items()])
     onnx_model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="pgk-cosim",
-                                   doc_string="neural state-space model (residual RNN)")
+                                   doc_string="neural state-space model (residual RNN): (u [1, n_u], state [1, nx]) -> "
+                                              "(y_hat [1, n_y], state_next); raw SI units at u and y_hat; the "
+                                              "initial state from the metadata 'initial_state_map' (JSON values)")
     onnx_model.ir_version = 8
     # the initial state on raw samples: x0 = M_s ((h - off) / sc) = M h + m0
     k0 = m.k0
@@ -405,7 +408,7 @@ def export_onnx_ss(model, path, *, dtype: str = "float32") -> Path:
             "output_names": list(d.get("output_names") or []), "input_units": list(d.get("input_units") or []),
             "output_units": list(d.get("output_units") or []), "nx": m.nx, "max_lag": k0,
             "initial_state_map": M.tolist(), "initial_state_offset": m0.tolist(), "dtype": dtype}
-    helper.set_model_props(onnx_model, {k: json.dumps(v) for k, v in meta.items()})
+    helper.set_model_props(onnx_model, encode_metadata(meta))
     onnx.checker.check_model(onnx_model, full_check=True)
     return atomic_write_bytes(Path(path), onnx_model.SerializeToString())
 
@@ -418,7 +421,7 @@ def onnx_free_run_ss(path, U, Y) -> np.ndarray:
     import onnx
     import onnxruntime as ort
 
-    meta = {p.key: json.loads(p.value) for p in onnx.load(str(path)).metadata_props}
+    meta = decode_metadata({p.key: p.value for p in onnx.load(str(path)).metadata_props})
     if meta.get("format") != SS_ONNX_FORMAT:
         raise ValueError(f"{path} is not a state-space export: metadata 'format' is {meta.get('format')!r}")
     dtype = np.float64 if meta["dtype"] == "float64" else np.float32

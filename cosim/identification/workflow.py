@@ -25,6 +25,7 @@ import numpy as np
 from cosim.identification.metrics import side_by_side
 from cosim.identification.narx import NARX
 from cosim.identification.onnx import export_onnx, load_onnx
+from cosim.identification.onnx_interface import describe_onnx
 from cosim.io import atomic_output_dir, read_table
 from cosim.io import sample_period as _period_of
 
@@ -272,6 +273,7 @@ def identify(data, inputs, outputs, out, *, estimator: NARX | None = None, train
 
             fmus_built = build_narx_fmus(model.to_dict(), fmu_name(data.stem), period, out_dir=tmp)
         report = _report(data, model, ranges, scores, parity, units, fmus_built, period)
+        report = report.rstrip("\n") + "\n\n" + describe_onnx(tmp / "model.onnx")
         (tmp / "report.md").write_text(report, encoding="utf-8")
         files = tuple(sorted(p.name for p in tmp.iterdir()))
     out = Path(out)
@@ -325,6 +327,7 @@ def _identify_state_space(data, model, U, Y, ranges, scores, units, out, fmu, pe
         if fmus_built:
             lines += [f"- {', '.join(f'`{p.name}`' for p in fmus_built.values())}: the model as generated C in "
                       f"FMI 2.0 / 3.0 co-simulation FMUs, sample period {period:g} s, the state as FMU state.", ""]
+        lines.append(describe_onnx(tmp / "model.onnx"))
         (tmp / "report.md").write_text("\n".join(lines), encoding="utf-8")
         files = tuple(sorted(p.name for p in tmp.iterdir()))
     out = Path(out)
