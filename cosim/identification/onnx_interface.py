@@ -137,7 +137,7 @@ def describe_onnx(path, *, title: str = "ONNX interface", level: int = 2) -> str
     >>> U = np.linspace(-1.0, 1.0, 40)[:, None]
     >>> net = NARX(2, 1, hidden=2, method="lm", max_iter=3, random_state=0).fit(U, U ** 2)
     >>> text = describe_onnx(export_onnx(net, pathlib.Path(tempfile.mkdtemp()) / "m.onnx"))
-    >>> "| `regressor` | float | batch x 3 |" in text
+    >>> "| `regressor` | input | float | batch x 3 |" in text
     True
     """
     info = onnx_interface(path)
