@@ -77,7 +77,7 @@ class _Plant:
         self.u = (ctypes.c_double * 6)()
         self.y = (ctypes.c_double * len(OUT))()
         start = {v.name: float(v.start) for v in md.modelVariables if v.start is not None}
-        self.hold = np.array([start[n] for n in QM]) / 1.02
+        self.hold = np.array([start[n] for n in QM])  # the start values hold the robot at rest at home
 
     def init(self, n_substeps=1, viscous=0.0):
         f = self.fmu
@@ -349,7 +349,7 @@ def bench_native_step(path, md, repeat, n_steps=2000):
 
     h = 1e-3
     blk = FMUBlock(path, "plant", ports=pgk6_ports("plant"))
-    hold = np.array([float(v.start) for v in md.modelVariables if v.name in QM]) / 1.02
+    hold = np.array([float(v.start) for v in md.modelVariables if v.name in QM])  # at rest at home
     vr_in = [v.valueReference for v in md.modelVariables if v.causality == "input"]
     vr_out = [v.valueReference for v in md.modelVariables if v.causality == "output"]
     assert len(vr_in) == blk.n_u and len(vr_out) == blk.n_y  # the block's own calls: every port is Real
@@ -360,7 +360,7 @@ def bench_native_step(path, md, repeat, n_steps=2000):
         subprocess.run([c_compiler(), "-O2", "-Wall", f"-I{fmi_headers_dir()}", str(tmp / "driver.c"), "-o", str(exe),
                         "-ldl"], check=True)
         folder = extract(str(path), unzipdir=tmp / "fmu")
-        lib = Path(folder) / "binaries" / "linux64" / "PGK6_Plant.so"
+        lib = Path(folder) / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
 
         def floor():
             out = subprocess.run([str(exe), str(lib), md.guid, ",".join(map(str, vr_in)), ",".join(map(str, vr_out)),
