@@ -177,6 +177,25 @@ for line in sys.stdin:
 """
 
 
+def _earlier_encoding(path: Path) -> Path:
+    """A copy of an ONNX export with the metadata encoding of format 1 (every value JSON), which a baseline tree from
+    before format 2 (plain-string ``format``, ``activation`` and ``dtype``) reads; the graph is the same."""
+    import onnx
+
+    m = onnx.load(str(path))
+    props = {p.key: p.value for p in m.metadata_props}
+    del m.metadata_props[:]
+    for key, value in props.items():
+        if key == "format":
+            value = json.dumps(value.rsplit("/", 1)[0] + "/1")
+        elif key in ("activation", "dtype"):
+            value = json.dumps(value)
+        m.metadata_props.add(key=key, value=value)
+    out = path.with_name(path.stem + "_format1.onnx")
+    out.write_bytes(m.SerializeToString())
+    return out
+
+
 class _Baseline:
     """The worker process of the baseline tree (``git archive`` of ``revision`` into a temporary folder)."""
 
@@ -303,7 +322,8 @@ def main(argv=None) -> int:
     makers = _systems(args.t_end, h, models, robot, plant_path, id_path)
     revision = args.baseline or subprocess.run(["git", "merge-base", "HEAD", "main"], capture_output=True, text=True,
                                                check=True, cwd=Path(__file__).resolve().parent).stdout.strip()
-    base = _Baseline(revision, args.t_end, h, models, tmp)
+    base = _Baseline(revision, args.t_end, h, {r: tuple(_earlier_encoding(p) if p.suffix == ".onnx" else p for p in v)
+                                               for r, v in models.items()}, tmp)
     times = {label: [] for label in makers}
     today = {label: [] for label in COMPARED}
     setups = {label: [] for label in makers}

@@ -110,6 +110,8 @@ def test_string_metadata_is_plain_and_json_strings_of_earlier_exports_still_load
     # an earlier export stored every value as JSON, the strings with their quotes
     del m.metadata_props[:]
     for k, v in props.items():
+        if k == "format":
+            v = v.replace("/2", "/1")
         m.metadata_props.add(key=k, value=json.dumps(v) if k in ("format", "activation", "dtype") else v)
     old = tmp_path / "old.onnx"
     old.write_bytes(m.SerializeToString())

@@ -41,7 +41,9 @@ from symbolic.narx.schema import validate
 
 __all__ = ["export_onnx", "load_onnx", "OnnxNarx", "DelayLine", "NarxStream", "ONNX_FORMAT", "OPSET"]
 
-ONNX_FORMAT = "pgk-cosim-narx-onnx/1"
+#: Format 2: ``format``, ``activation`` and ``dtype`` are plain strings. Format 1 (every value JSON) still loads.
+ONNX_FORMAT = "pgk-cosim-narx-onnx/2"
+_EARLIER_FORMATS = (json.dumps("pgk-cosim-narx-onnx/1"),)
 OPSET = 17
 _DTYPES = {"float32": (np.float32, TensorProto.FLOAT), "float64": (np.float64, TensorProto.DOUBLE)}
 
@@ -229,7 +231,7 @@ def load_onnx(path, *, expect=None) -> OnnxNarx:
         raise ValueError(f"{path} fails onnx.checker: {exc}") from None
     props = {p.key: p.value for p in m.metadata_props}
     fmt = props.get("format")
-    if fmt not in (ONNX_FORMAT, json.dumps(ONNX_FORMAT)):  # plain, or JSON in earlier exports
+    if fmt != ONNX_FORMAT and fmt not in _EARLIER_FORMATS:
         raise ValueError(f"{path} is not a NARX export: metadata 'format' is {props.get('format')!r}, "
                          f"expected {ONNX_FORMAT!r}")
     try:

@@ -161,7 +161,7 @@ def describe_onnx(path, *, title: str = "ONNX interface", level: int = 2) -> str
             + ", ".join(f"`{c}`" for c in cols) + ".",
             "",
             "Timing: one call for sample k reads the samples its columns name (never y(k)) and returns "
-            "`y_hat` = y(k). In a loop (`cosim.identification.NarxStream`): pass u(k) and "
+            "`y_hat` = y(k). In a loop (`cosim.identification.onnx.NarxStream`): pass u(k) and "
             "y(k-1), get y_hat(k). Series-parallel (one step ahead) feeds the measured y back; free run feeds "
             "y_hat back.",
             "",

@@ -45,7 +45,8 @@ from symbolic.narx.statespace import (SS_FORMAT, SS_VERSION, arx_state_space, in
 
 __all__ = ["NeuralStateSpace", "export_onnx_ss", "SS_ONNX_FORMAT"]
 
-SS_ONNX_FORMAT = "pgk-cosim-ss-onnx/1"
+#: Format 2: ``format`` and ``dtype`` are plain strings; format 1 (every value JSON) still runs.
+SS_ONNX_FORMAT = "pgk-cosim-ss-onnx/2"
 _SCALINGS = ("minmax", "standard", "none")
 
 
@@ -422,7 +423,7 @@ def onnx_free_run_ss(path, U, Y) -> np.ndarray:
     import onnxruntime as ort
 
     meta = decode_metadata({p.key: p.value for p in onnx.load(str(path)).metadata_props})
-    if meta.get("format") != SS_ONNX_FORMAT:
+    if meta.get("format") not in (SS_ONNX_FORMAT, "pgk-cosim-ss-onnx/1"):
         raise ValueError(f"{path} is not a state-space export: metadata 'format' is {meta.get('format')!r}")
     dtype = np.float64 if meta["dtype"] == "float64" else np.float32
     opts = ort.SessionOptions()
