@@ -193,7 +193,7 @@ WORKER = """
 import json, sys, time
 def main():
     from cosim.identification.study.algorithm import StudyConfig, load_paper_data, run_study
-    data = load_paper_data()
+    data = load_paper_data(sys.argv[2])  # this tree's arrays: both trees study the same data
     print("READY", data.fingerprint(), flush=True)
     first = True
     for line in sys.stdin:
@@ -276,7 +276,10 @@ def bench_study(data, repeats, revision, one_by_one, sample):
     tmp = Path(tempfile.mkdtemp(prefix="bench_study_"))
     tree, commit = _baseline_tree(revision, tmp)
     env = dict(os.environ, PYTHONPATH=str(tree))
-    worker = subprocess.Popen([sys.executable, "-c", WORKER, str(tmp / "baseline_summary.json")], stdin=subprocess.PIPE,
+    shared = tmp / "study_data.npz"
+    np.savez(shared, pose=data.poses, Qm=data.forces)
+    worker = subprocess.Popen([sys.executable, "-c", WORKER, str(tmp / "baseline_summary.json"), str(shared)],
+                              stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, text=True, env=env, cwd=str(tree))
     ready = worker.stdout.readline().split()
     if ready[:1] != ["READY"] or ready[1] != data.fingerprint():
