@@ -16,7 +16,7 @@ from _fmu_helpers import built, description, discrete_model, get_real, init, ins
     reference_beside, set_int, set_real, vrs
 from fmus import Signal, build_fmu
 from fmus.package import platform_folder
-from fmus.model import SolverDefaults
+from fmus.model import FmuModel, SolverDefaults
 
 
 @pytest.mark.parametrize("name", ["Pendulum", "Filter2"])
@@ -261,3 +261,34 @@ def test_build_without_golden_run_then_with_it(tmp_path, monkeypatch):
     with zipfile.ZipFile(full) as zf:
         assert "documentation/reference.csv" in zf.namelist()
     assert full == quick and (full.parent / "PendulumNoGolden_fmi2_ref.csv").is_file()
+
+
+def _stiff_model():
+    """x' = -k x with k = 5000 1/s: RK4 is unstable for k h > 2.79, so a 2 ms step diverges."""
+    x, u, p = ca.SX.sym("x", 1), ca.SX.sym("u", 1), ca.SX.sym("p", 1)
+    return FmuModel(name="Stiff", f=ca.Function("f", [x, u, p], [-p[0] * x + u[0]]),
+                    g=ca.Function("g", [x, u, p], [x]), states=(Signal("x", "m", start=1.0),),
+                    inputs=(Signal("u", "m/s", min=-10.0, max=10.0),), outputs=(Signal("y", "m"),),
+                    parameters=(Signal("k", "1/s", start=5000.0, min=0.0, max=1e6),))
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_diverging_rk4_step_suggests_substeps_or_the_adaptive_solver(version):
+    """The issue's stiff user model at a 2 ms step: the error names both causes and what to try; solver = 2 then
+    integrates it (the exact solution decays to 0)."""
+    from fmpy.fmi1 import FMICallException
+
+    path = build_fmu(_stiff_model(), version)
+    with instance(path, logging_on=True) as (fmu, md, log):
+        init(fmu, md)
+        with pytest.raises(FMICallException):
+            for k in range(1000):
+                fmu.doStep(currentCommunicationPoint=0.002 * k, communicationStepSize=0.002)
+        text = log.text()
+        assert "became non-finite" in text and "raise n_substeps (now 1)" in text
+        assert "set solver = 2 (Dormand-Prince with error control)" in text
+    with instance(path) as (fmu, md, _):
+        init(fmu, md, setup=lambda f: set_int(f, md, vrs(md, ["solver"]), [2]))
+        for k in range(100):
+            fmu.doStep(currentCommunicationPoint=0.002 * k, communicationStepSize=0.002)
+        assert abs(get_real(fmu, md, vrs(md, ["y"]))[0]) < 1e-6

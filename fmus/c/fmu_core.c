@@ -880,9 +880,13 @@ static Status rk4(Instance *c, double t0, double H, int *events)
             const double dt = clean ? h : t_next - t;
             bad = rk4_step(c, x, dt, c->xn);
             if (bad != 0) {
+                /* two causes look alike here: a sub-step too long for a stiff model, and a state that left the
+                   model's domain; the message names both and what to try for the first */
                 return core_error(c, "RK4: the state or its derivative %s became non-finite in sub-step %d of the "
-                                  "step from t = %.17g (h = %g); the state left the valid domain",
-                                  bad > 0 ? REAL_NAMES[VR_X + bad - 1] : "(evaluation failed)", k, t0, h);
+                                  "step from t = %.17g (h = %g). Either the sub-step is too long for RK4 on this "
+                                  "model (stiff dynamics): raise n_substeps (now %d) or set solver = 2 "
+                                  "(Dormand-Prince with error control); or the state left the model's valid domain",
+                                  bad > 0 ? REAL_NAMES[VR_X + bad - 1] : "(evaluation failed)", k, t0, h, n_sub);
             }
 #if NZ > 0
             {
