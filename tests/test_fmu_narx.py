@@ -178,10 +178,13 @@ def test_narx_model_rejects_bad_names_periods_and_lags():
         narx_model(_weights(), "ok", 1e-12)
     with pytest.raises(ValueError, match="sample_period must be a number of seconds, got '0.01'"):
         narx_model(_weights(), "ok", "0.01")
-    long = dict(_weights(), input_lags=[MAX_LAG + 2, 1])   # X(k) .. X(k - MAX_LAG - 1)
-    long["W1"] = np.zeros((5, MAX_LAG + 2 + 1 + 2))
+    # each entry within MAX_LAG (the schema's bound), their reach beyond it: X(k-2) .. X(k - MAX_LAG - 1)
+    long = dict(_weights(), input_lags=[MAX_LAG, 1], input_delay=[2, 1])
+    long["W1"] = np.zeros((5, MAX_LAG + 1 + 2))
     with pytest.raises(ValueError, match=f"input lags reach {MAX_LAG + 1} samples"):
         narx_model(long, "ok", 0.01)
+    with pytest.raises(ValueError, match=f"input_lags entries must be <= {MAX_LAG} samples"):
+        narx_model(dict(_weights(), input_lags=[MAX_LAG + 2, 1]), "ok", 0.01)
 
 
 def test_an_fmu_rebuilt_with_an_invalid_sample_period_refuses_to_instantiate(tmp_path):

@@ -304,6 +304,8 @@ def test_load_errors(tmp_path):
     (dict(activation="relu"), r"field 'activation' must be one of \('tanh', 'rbf'\), got 'relu'"),
     (dict(input_lags=[1, 1.5]), r"field 'input_lags'.*entries must be ints, got 1.5"),
     (dict(input_delay=[1]), "input_delay has 1 entries but input_lags has 2"),
+    (dict(input_lags=[10 ** 9, 1]), r"field 'input_lags'.*entries must be <= 10000 samples \(MAX_LAG\), got 1000000000"),
+    (dict(output_lags=[1, 20000]), r"field 'output_lags'.*entries must be <= 10000 samples \(MAX_LAG\), got 20000"),
     (dict(output_lags=[]), ">= 1 output channel"),
     (dict(input_scale=[1.0, 0.0]), r"field 'input_scale' must be > 0, got \[1.0, 0.0\]"),
     (dict(b2=[0.1, float("nan")]), "field 'b2' has non-finite entries"),

@@ -25,11 +25,9 @@ import casadi as ca
 from fmus.build import build_fmus
 from fmus.model import FmuModel
 from fmus.variables import Signal
+from symbolic.narx.regressors import MAX_LAG  # the longest delay line per channel [samples], the one bound
 
 __all__ = ["narx_model", "build_narx_fmus", "MAX_LAG"]
-
-MAX_LAG = 10_000
-"""The longest delay line of a NARX FMU per channel [samples]; a model with longer lags is refused at build."""
 
 
 def _unit(units, i):

@@ -43,7 +43,11 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["RegressorSpec", "as_channel_ints"]
+__all__ = ["RegressorSpec", "as_channel_ints", "MAX_LAG"]
+
+#: The largest lag or delay of any channel, in samples (checked wherever lags are read: estimators, model files,
+#: ONNX metadata, FMUs), so that a corrupt file cannot ask for a delay line of 10^9 samples.
+MAX_LAG = 10_000
 
 
 def as_channel_ints(value, n_channels: int, name: str, minimum: int = 0) -> tuple[int, ...]:
@@ -52,7 +56,7 @@ def as_channel_ints(value, n_channels: int, name: str, minimum: int = 0) -> tupl
     Raises
     ------
     ValueError
-        If the sequence length is not ``n_channels`` or a value is not an integer >= ``minimum``.
+        If the sequence length is not ``n_channels`` or a value is not an integer in ``[minimum, MAX_LAG]``.
     """
     if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
         values = (int(value),) * n_channels
@@ -70,6 +74,8 @@ def as_channel_ints(value, n_channels: int, name: str, minimum: int = 0) -> tupl
     for v in values:
         if v < minimum:
             raise ValueError(f"{name} entries must be >= {minimum}, got {v} in {list(values)}")
+        if v > MAX_LAG:
+            raise ValueError(f"{name} entries must be <= {MAX_LAG} samples (MAX_LAG), got {v}")
     return values
 
 
