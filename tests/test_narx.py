@@ -461,3 +461,19 @@ def test_nfir_model_free_run_equals_one_step():
     model = NARX(3, 0, input_delay=0, hidden=3, method="lm", max_iter=5, random_state=0).fit(U, Y)
     assert model.max_lag_ == 2 and model.spec_.n_features == 6
     np.testing.assert_allclose(model.predict(U, Y), model.predict(U, Y[:2], "free-run"), rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("method", ["lm", "bp", "lbfgs"])
+def test_long_training_reports_its_iterations_in_log_lines(method, caplog, monkeypatch):
+    """A long fit writes throttled progress lines to the logger cosim.identification (the CLI shows them)."""
+    import logging
+
+    from cosim.identification import progress
+
+    monkeypatch.setattr(progress.TrainingProgress, "default_interval", 0.0)  # a line per iteration
+    U, Y = teacher_data(200)
+    with caplog.at_level(logging.INFO, logger="cosim.identification"):
+        NARX(1, 1, hidden=3, method=method, max_iter=5, random_state=0).fit(U, Y)
+    lines = [r.getMessage() for r in caplog.records if r.name == "cosim.identification"]
+    assert lines and all(line.startswith(f"NARX {method}") and "loss" in line for line in lines)
+    assert re.search(r"iteration 1/5, loss [0-9.e+-]+, [0-9.]+ s", lines[0])

@@ -28,6 +28,7 @@ import numpy as np
 
 from cosim.identification import fann
 from cosim.identification.metrics import score as _score
+from cosim.identification.progress import TrainingProgress
 from cosim.io import atomic_write_bytes
 from symbolic.narx.regressors import RegressorSpec
 from symbolic.narx.schema import ARRAY_FIELDS, MODEL_FORMAT, MODEL_VERSION, OPTIONAL_ARRAY_FIELDS, validate
@@ -528,13 +529,15 @@ class NARX:
             return float(r @ r / (2 * n_rows))  # MSSE, eq. (6) of seed 001
 
         limit = self.divergence_limit
+        progress = TrainingProgress(f"NARX {self.method}", self._iterations())
         with np.errstate(over="ignore", invalid="ignore"):
             r, J = self._residuals(theta, Us, Ys, True)
             current = loss(r)
             if self.method == "bp":
                 velocity = np.zeros_like(theta)
                 rate = self.learning_rate_
-                for _ in range(self._iterations()):
+                for it in range(self._iterations()):
+                    progress.update(it + 1, current)
                     if not np.isfinite(current) or np.abs(theta).max() > limit:
                         break
                     grad = J.T @ r / n_rows
@@ -553,7 +556,8 @@ class NARX:
             else:
                 mu = float(self.mu)
                 eye = np.eye(theta.size)
-                for _ in range(self._iterations()):
+                for it in range(self._iterations()):
+                    progress.update(it + 1, current)
                     g = J.T @ r
                     H = J.T @ J
                     accepted = False
@@ -605,7 +609,8 @@ class NARX:
                                       horizon, float(self.alpha)).setup(Us, Ys)
             share = budget // len(horizons) + (1 if i < budget % len(horizons) else 0)
             res = minimise(problem, theta, optimiser=self.method, max_iter=max(share, 1),
-                           learning_rate=self.learning_rate_)
+                           learning_rate=self.learning_rate_,
+                           progress=TrainingProgress(f"NARX {self.method}, horizon {problem.horizon_}", max(share, 1)))
             theta = res.theta
             current = res.loss_curve[-1] if res.loss_curve else np.inf
             self.loss_curve_.extend(float(v) for v in res.loss_curve)

@@ -226,7 +226,7 @@ class OptimisationResult:
 
 
 def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "lbfgs", max_iter: int = 1000,
-             learning_rate: float = 1e-3, tol: float = 1e-12) -> OptimisationResult:
+             learning_rate: float = 1e-3, tol: float = 1e-12, progress=None) -> OptimisationResult:
     """Minimise ``problem.loss_grad`` from ``theta0``.
 
     Parameters
@@ -237,6 +237,8 @@ def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "
         ``max_iter`` steps; the best iterate is returned.
     tol : float
         Relative decrease of the objective at which L-BFGS stops (``ftol``).
+    progress : cosim.identification.progress.TrainingProgress, optional
+        Told of every iteration (throttled log lines).
     """
     from scipy.optimize import minimize
 
@@ -266,6 +268,8 @@ def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "
 
         def record(intermediate_result):
             curve.append(float(intermediate_result.fun))
+            if progress is not None:
+                progress.update(len(curve) - 1, curve[-1])
 
         res = minimize(scaled, np.zeros_like(theta0), jac=True, method="L-BFGS-B", callback=record,
                        options={"maxiter": int(max_iter), "maxfun": 2 * int(max_iter) + 20, "ftol": tol,
@@ -281,6 +285,8 @@ def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "
         for k in range(1, int(max_iter) + 1):
             value, g = fun(theta)
             curve.append(value)
+            if progress is not None:
+                progress.update(k, value)
             if value < best:
                 best, best_theta = value, theta.copy()
             if not np.isfinite(value):  # blown up: restart from the best point with a smaller step

@@ -38,6 +38,7 @@ import numpy as np
 
 from cosim.identification.metrics import score as _score
 from cosim.identification.onnx_interface import decode_metadata, encode_metadata
+from cosim.identification.progress import TrainingProgress
 from cosim.io import atomic_write_bytes
 from symbolic.narx.regressors import RegressorSpec
 from symbolic.narx.statespace import (SS_FORMAT, SS_VERSION, arx_state_space, initial_state_map, ss_loss_function,
@@ -153,7 +154,8 @@ class NeuralStateSpace:
         problem = _FreeRun(nx, n_u, n_y, n_h, Us, Ys, k0, float(self.alpha))
         iters = self.max_iter or (1000 if self.method == "lbfgs" else 2000)
         res = minimise(problem, theta0, optimiser=self.method, max_iter=int(iters),
-                       learning_rate=1e-3 if self.learning_rate is None else float(self.learning_rate))
+                       learning_rate=1e-3 if self.learning_rate is None else float(self.learning_rate),
+                       progress=TrainingProgress(f"state-space {self.method}", int(iters)))
         self.loss_curve_ = [float(v) for v in res.loss_curve]
         self.training_seconds_ = res.seconds
         final = problem.loss_grad(res.theta)[0]
