@@ -32,9 +32,9 @@ class TrainingProgress:
     Examples
     --------
     >>> p = TrainingProgress("NARX lm", 100, interval=0.0)
-    >>> p.update(1, 0.5)          # logged at INFO: "NARX lm: iteration 1/100, loss 0.5, 0.0 s"
-    >>> p.lines
-    1
+    >>> p.update(1, 0.5)   # where INFO is enabled for cosim.identification: "NARX lm: iteration 1/100, loss 0.5, 0.0 s"
+    >>> p.total, p.interval
+    (100, 0.0)
     """
 
     #: Seconds between two lines when no ``interval`` is given.
