@@ -94,3 +94,12 @@ def test_every_readme_code_block_runs(workdir):
         elif lang not in ("bash",):
             raise AssertionError(f"README.md:{line}: a ```{lang} block that the test does not know how to run")
     assert ran >= 10
+
+
+def test_ci_runs_both_quick_start_commands_verbatim():
+    """The two commands this test skips are the ones ``.ci/run`` runs, character for character."""
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    commands = [body.strip() for _, lang, body in _blocks() if lang == "bash" and _quick_start(body)]
+    assert len(commands) == 2 and "pytest" in commands[1] and "cosim run model-based-control" in commands[0]
+    for command in commands:
+        assert command in ci.splitlines(), f"the README's quick-start command {command!r} is not in .ci/run"
