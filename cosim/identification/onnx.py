@@ -12,9 +12,9 @@ channel moves little around a large mean (``Z`` around 0.55 m). The output scali
 into the last layer, ``W2' = scale_y W2``, ``b2' = offset_y + scale_y b2``. The RBF
 activation ``exp(-n^2)`` is ``Exp(Neg(Mul(n, n)))``. A network with the linear bypass adds
 ``Gemm(x_scaled, L')`` with ``L' = scale_y L`` to the output (node ``linear_bypass``).
-The regressor column order is that of :mod:`symbolic.narx.regressors`. Metadata (``metadata_props``;
-``format``, ``activation`` and ``dtype`` are plain strings, the other values JSON): ``format``, ``input_lags``, ``input_delay``, ``output_lags``, ``input_names``,
-``output_names``, ``input_units``, ``output_units``, ``regressor_columns``, ``activation``,
+The regressor column order is that of :mod:`symbolic.narx.regressors`. Metadata
+(``metadata_props``; ``format``, ``activation`` and ``dtype`` are plain strings, the other values
+JSON): ``format``, ``input_lags``, ``input_delay``, ``output_lags``, ``input_names``, ``output_names``, ``input_units``, ``output_units``, ``regressor_columns``, ``activation``,
 ``hidden``, ``linear``, ``training_snr_db``, ``training_snr_med_db``, ``dtype``, and for running the
 file with no other code, ``max_lag`` and ``sample_columns``.
 

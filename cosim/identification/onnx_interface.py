@@ -2,9 +2,9 @@
 
 A user who embeds an exported model in a controller needs four facts: the input and output tensors
 (name, element type, shape), the order and units of their columns, what one call means in time, and
-how to start it. They are all in the file (graph inputs and outputs, ``metadata_props``: plain strings
-for :data:`STRING_KEYS`, JSON for the rest); :func:`describe_onnx` reads them back and writes them out as Markdown, for ``report.md``
-of ``cosim identify`` and for ``cosim onnx info``. It reads nothing but the file, so it describes a
+how to start it. They are all in the file (graph inputs and outputs, ``metadata_props``: plain
+strings for :data:`STRING_KEYS`, JSON for the rest); :func:`describe_onnx` reads them back and
+writes them out as Markdown, for ``report.md`` of ``cosim identify`` and for ``cosim onnx info``. It reads nothing but the file, so it describes a
 file written by another version as well.
 """
 
@@ -15,7 +15,8 @@ from pathlib import Path
 
 __all__ = ["onnx_interface", "describe_onnx", "encode_metadata", "decode_metadata", "STRING_KEYS"]
 
-#: The ``format`` metadata of the two exports (:mod:`cosim.identification.onnx`, :mod:`cosim.identification.statespace`).
+#: The ``format`` metadata of the two exports (:mod:`cosim.identification.onnx`,
+#: :mod:`cosim.identification.statespace`).
 _NARX = "pgk-cosim-narx-onnx/"
 _SS = "pgk-cosim-ss-onnx/"
 

@@ -62,6 +62,7 @@ import casadi as ca
 import numpy as np
 
 from symbolic.conventions import N_LEGS, angular_velocity_map, rotation_matrix, skew
+from symbolic.pgk6.interface import dynamics_table
 from symbolic.pgk6.parameters import RobotParameters
 
 __all__ = ["dynamics_functions", "coulomb_is_modelled"]
@@ -357,37 +358,8 @@ def dynamics_functions(params: RobotParameters) -> dict[str, ca.Function]:
     M_task = ca.mtimes([B_T, M_X, B])
     T, V = _energies(geo, mot, M_tot)
 
-    opts = {"cse": True}
-    return {
-        "mass_matrix": ca.Function("mass_matrix", [pose, mp], [M_task], ["pose", "payload_mass"], ["M"], opts),
-        "energy": ca.Function(
-            "energy", [pose, vel, mp], [T, V], ["pose", "vel", "payload_mass"], ["T", "V"], opts
-        ),
-        "generalized_forces": ca.Function(
-            "generalized_forces",
-            [pose, vel, acc, mp],
-            [Q_gen],
-            ["pose", "vel", "acc", "payload_mass"],
-            ["Q"],
-            opts,
-        ),
-        "inverse_dynamics": ca.Function(
-            "inverse_dynamics",
-            [pose, vel, acc, mp, visc, coul],
-            [Qm_expr],
-            ["pose", "vel", "acc", "payload_mass", "viscous", "coulomb"],
-            ["Qm"],
-            opts,
-        ),
-        "forward_dynamics": ca.Function(
-            "forward_dynamics",
-            [pose, vel, Qm, mp, visc, coul],
-            [acc_expr],
-            ["pose", "vel", "Qm", "payload_mass", "viscous", "coulomb"],
-            ["acc"],
-            opts,
-        ),
-    }
+    symbols = {"pose": pose, "vel": vel, "acc": acc, "Qm": Qm, "payload_mass": mp, "viscous": visc, "coulomb": coul}
+    return dynamics_table(symbols, {"M": M_task, "T": T, "V": V, "Q": Q_gen, "Qm": Qm_expr, "acc": acc_expr}, cse=True)
 
 
 def _energies(geo: _Geometry, mot: _Motion, total_mass):

@@ -36,6 +36,7 @@ import casadi as ca
 
 from symbolic.conventions import N_LEGS, angular_velocity_map, rotation_matrix
 from symbolic.pgk6.kinematics import in_out_coefficients, platform_points_in_base
+from symbolic.pgk6.interface import dynamics_table
 from symbolic.pgk6.parameters import RobotParameters
 
 __all__ = ["lagrange_functions", "energies"]
@@ -181,34 +182,5 @@ def lagrange_functions(params: RobotParameters, *, cse: bool = True) -> dict[str
     Qm_expr = _solve_lu(J_inv.T, Q_gen) + friction
     acc_expr = _solve_spd(M_task, ca.mtimes(J_inv.T, Qm - friction) - Q_bias)
 
-    opts = {"cse": cse}
-    return {
-        "mass_matrix": ca.Function("mass_matrix", [pose, mp], [M_task], ["pose", "payload_mass"], ["M"], opts),
-        "energy": ca.Function(
-            "energy", [pose, vel, mp], [T, V], ["pose", "vel", "payload_mass"], ["T", "V"], opts
-        ),
-        "generalized_forces": ca.Function(
-            "generalized_forces",
-            [pose, vel, acc, mp],
-            [Q_gen],
-            ["pose", "vel", "acc", "payload_mass"],
-            ["Q"],
-            opts,
-        ),
-        "inverse_dynamics": ca.Function(
-            "inverse_dynamics",
-            [pose, vel, acc, mp, visc, coul],
-            [Qm_expr],
-            ["pose", "vel", "acc", "payload_mass", "viscous", "coulomb"],
-            ["Qm"],
-            opts,
-        ),
-        "forward_dynamics": ca.Function(
-            "forward_dynamics",
-            [pose, vel, Qm, mp, visc, coul],
-            [acc_expr],
-            ["pose", "vel", "Qm", "payload_mass", "viscous", "coulomb"],
-            ["acc"],
-            opts,
-        ),
-    }
+    symbols = {"pose": pose, "vel": vel, "acc": acc, "Qm": Qm, "payload_mass": mp, "viscous": visc, "coulomb": coul}
+    return dynamics_table(symbols, {"M": M_task, "T": T, "V": V, "Q": Q_gen, "Qm": Qm_expr, "acc": acc_expr}, cse=cse)
