@@ -14,9 +14,10 @@ activation ``exp(-n^2)`` is ``Exp(Neg(Mul(n, n)))``. A network with the linear b
 ``Gemm(x_scaled, L')`` with ``L' = scale_y L`` to the output (node ``linear_bypass``).
 The regressor column order is that of :mod:`symbolic.narx.regressors`. Metadata
 (``metadata_props``; ``format``, ``activation`` and ``dtype`` are plain strings, the other values
-JSON): ``format``, ``input_lags``, ``input_delay``, ``output_lags``, ``input_names``, ``output_names``, ``input_units``, ``output_units``, ``regressor_columns``, ``activation``,
-``hidden``, ``linear``, ``training_snr_db``, ``training_snr_med_db``, ``dtype``, and for running the
-file with no other code, ``max_lag`` and ``sample_columns``.
+JSON): ``format``, ``input_lags``, ``input_delay``, ``output_lags``, ``input_names``, ``output_names``,
+``input_units``, ``output_units``, ``regressor_columns``, ``activation``, ``hidden``, ``linear``,
+``training_snr_db``, ``training_snr_med_db``, ``dtype``, and for running the file with no other code,
+``max_lag`` and ``sample_columns``.
 
 Free run from the metadata alone: keep the stacked samples ``s(m) = [u(m), y(m)]`` (``input_names``
 then ``output_names``); start with ``max_lag`` measured samples; for each next ``k`` write ``u(k)``
