@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.identification import fann
+from cosim.identification.channels import channel_names, setup_channels
 from cosim.identification.metrics import score as _score
 from cosim.identification.progress import TrainingProgress
 from cosim.io import atomic_write_bytes
@@ -286,22 +287,15 @@ class NARX:
     # ------------------------------------------------------------------ setup helpers
     def _setup(self, U, Y, input_names, output_names, input_units, output_units):
         self._validate()
-        spec, U, Y = RegressorSpec.for_data(U, Y, self.input_lags, self.output_lags, self.input_delay)
-        n_in, n_out = spec.n_inputs, spec.n_outputs
-        self.spec_ = spec
-        self.input_names_ = _names(input_names, n_in, "u", "input_names")
-        self.output_names_ = _names(output_names, n_out, "y", "output_names")
-        self.input_units_ = _names(input_units, n_in, None, "input_units")
-        self.output_units_ = _names(output_units, n_out, None, "output_units")
-        self.input_offset_, self.input_scale_ = _fit_scaling(U, self.scaling, self.input_range, "input_range")
-        self.output_offset_, self.output_scale_ = _fit_scaling(Y, self.scaling, self.output_range, "output_range")
+        spec, U, Y = setup_channels(self, U, Y, input_names, output_names, input_units, output_units)
+        n_out = spec.n_outputs
         if self.init == "nguyen-widrow":
             self.weights_ = _nguyen_widrow(spec.n_features, int(self.hidden), n_out, self.random_state)
         else:
             self.weights_ = fann.init_weights(spec.n_features, int(self.hidden), n_out, self.random_state)
         if self.linear_:
             self.weights_["L"] = np.zeros((n_out, spec.n_features))
-        self.n_features_in_ = n_in
+        self.n_features_in_ = spec.n_inputs
         self.diverged_ = False
         self.loss_curve_ = []
         self.online_estimates_ = None
@@ -722,8 +716,8 @@ class NARX:
         model.linear = "L" in arr
         model.input_offset_, model.input_scale_ = arr["input_offset"], arr["input_scale"]
         model.output_offset_, model.output_scale_ = arr["output_offset"], arr["output_scale"]
-        model.input_names_ = tuple(d.get("input_names") or _names(None, spec.n_inputs, "u", ""))
-        model.output_names_ = tuple(d.get("output_names") or _names(None, spec.n_outputs, "y", ""))
+        model.input_names_ = tuple(d.get("input_names") or channel_names(None, spec.n_inputs, "u", ""))
+        model.output_names_ = tuple(d.get("output_names") or channel_names(None, spec.n_outputs, "y", ""))
         model.input_units_ = tuple(d.get("input_units") or ("",) * spec.n_inputs)
         model.output_units_ = tuple(d.get("output_units") or ("",) * spec.n_outputs)
         tr = d.get("training") or {}
@@ -806,59 +800,6 @@ def _jsonable(v) -> bool:
 def _tail(A: np.ndarray, n: int) -> np.ndarray:
     """A copy of the last ``n`` rows of ``A`` (all of them if it has fewer)."""
     return A[max(len(A) - n, 0) :].copy()
-
-
-def _names(names, n: int, prefix, what: str) -> tuple[str, ...]:
-    if names is None:
-        return tuple(f"{prefix}{i + 1}" for i in range(n)) if prefix else ("",) * n
-    names = tuple(str(s) for s in names)
-    if len(names) != n:
-        raise ValueError(f"{what} must have {n} entries, got {len(names)}: {list(names)}")
-    return names
-
-
-def _fit_scaling(A: np.ndarray, scaling: str, declared=None, what: str = "range") -> tuple[np.ndarray, np.ndarray]:
-    """Per-channel ``offset, scale`` with ``scaled = (raw - offset) / scale``; a constant channel gets scale 1.
-
-    ``declared`` (one ``(low, high)`` pair, or one pair or ``None`` per channel) maps the declared
-    range of a channel to [-1, 1] instead of fitting it on ``A``.
-    """
-    if scaling == "minmax":
-        lo, hi = A.min(axis=0), A.max(axis=0)
-        off, sc = (hi + lo) / 2.0, (hi - lo) / 2.0
-    elif scaling == "standard":
-        off, sc = A.mean(axis=0), A.std(axis=0)
-    else:
-        off, sc = np.zeros(A.shape[1]), np.ones(A.shape[1])
-    sc = np.where(sc > 0, sc, 1.0)
-    for c, pair in enumerate(_declared_ranges(declared, A.shape[1], what)):
-        if pair is not None:
-            off[c], sc[c] = (pair[1] + pair[0]) / 2.0, (pair[1] - pair[0]) / 2.0
-    return off, sc
-
-
-def _declared_ranges(declared, n: int, what: str) -> list:
-    """``declared`` as one ``(low, high)`` float pair or ``None`` per channel, validated."""
-    if declared is None:
-        return [None] * n
-    items = list(declared)
-    if len(items) == 2 and all(isinstance(v, (int, float, np.integer, np.floating)) for v in items):
-        items = [tuple(items)] * n  # one pair for every channel
-    if len(items) != n:
-        raise ValueError(f"{what} must be one (low, high) pair or one per channel ({n}), got {declared!r}")
-    out = []
-    for c, pair in enumerate(items):
-        if pair is None:
-            out.append(None)
-            continue
-        try:
-            lo, hi = (float(v) for v in pair)
-        except (TypeError, ValueError):
-            raise ValueError(f"{what}[{c}] must be a (low, high) pair of numbers, got {pair!r}") from None
-        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-            raise ValueError(f"{what}[{c}] must satisfy low < high (finite), got ({lo}, {hi})")
-        out.append((lo, hi))
-    return out
 
 
 def _freerun_sensitivity(w, Xu, Y0, output_columns, activation):

@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.identification.channels import setup_channels
 from cosim.identification.metrics import score as _score
 from cosim.identification.onnx_interface import decode_metadata, encode_metadata
 from cosim.identification.progress import TrainingProgress
@@ -121,19 +122,11 @@ class NeuralStateSpace:
     # ------------------------------------------------------------------ fitting
     def fit(self, U, Y, *, input_names=None, output_names=None, input_units=None, output_units=None):
         """Fit on channel series ``U`` (N, n_u) and ``Y`` (N, n_y); returns ``self``."""
-        from cosim.identification.narx import _fit_scaling, _names
         from cosim.identification.simerr import minimise
 
         self._validate()
-        spec, U, Y = RegressorSpec.for_data(U, Y, self.input_lags, self.output_lags, self.input_delay)
+        spec, U, Y = setup_channels(self, U, Y, input_names, output_names, input_units, output_units)
         n_u, n_y = spec.n_inputs, spec.n_outputs
-        self.spec_ = spec
-        self.input_names_ = _names(input_names, n_u, "u", "input_names")
-        self.output_names_ = _names(output_names, n_y, "y", "output_names")
-        self.input_units_ = _names(input_units, n_u, None, "input_units")
-        self.output_units_ = _names(output_units, n_y, None, "output_units")
-        self.input_offset_, self.input_scale_ = _fit_scaling(U, self.scaling, self.input_range, "input_range")
-        self.output_offset_, self.output_scale_ = _fit_scaling(Y, self.scaling, self.output_range, "output_range")
         Us, Ys = self._scaled(U, Y)
         X, T = spec.build(Us, Ys)
         coef, *_ = np.linalg.lstsq(np.hstack([X, np.ones((len(X), 1))]), T, rcond=None)

@@ -49,7 +49,8 @@ import numpy as np
 from cosim.identification import fann
 from cosim.identification.arx import ARX
 from cosim.identification.metrics import snr as _snr
-from cosim.identification.narx import NARX, _fit_scaling
+from cosim.identification.channels import fit_scaling
+from cosim.identification.narx import NARX
 from cosim.identification.study import engine
 from cosim.identification.study.runner import Runner, TaskStore
 from cosim.io.tables import read_npz_meta
@@ -232,8 +233,8 @@ def _scaling(data: StudyData, mode: str = "training"):
         P, Q = data.poses[data.training_index], data.forces[data.training_index]
     else:
         P, Q = data.poses.reshape(-1, data.poses.shape[2]), data.forces.reshape(-1, data.forces.shape[2])
-    uo, us = _fit_scaling(P, "minmax")
-    yo, ys = _fit_scaling(Q, "minmax")
+    uo, us = fit_scaling(P, "minmax")
+    yo, ys = fit_scaling(Q, "minmax")
     return uo, us, yo, ys
 
 
