@@ -65,8 +65,8 @@ class Robot:
     each one works on arrays of its own, and the compiled evaluators copy single samples through
     buffers private to the calling thread (:class:`fmus.codegen.CompiledFunction`). A sample gives
     the same bits whether it is evaluated alone, in a batch, or in any chunk of a batch, in any
-    thread. The compiled C runs without the GIL (its foreign-function call releases it), so threads working on chunks
-    of a batch run in parallel. A pickled Robot leaves its evaluators behind (they hold loaded C);
+    thread. The compiled C runs without the GIL (its foreign-function call releases it), so threads
+    working on chunks of a batch run in parallel. A pickled Robot leaves its evaluators behind (they hold loaded C);
     the copy makes its own on first use.
 
     Examples
