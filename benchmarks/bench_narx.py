@@ -194,7 +194,7 @@ import json, sys, time
 def main():
     from cosim.identification.study.algorithm import StudyConfig, load_paper_data, run_study
     data = load_paper_data(sys.argv[2])  # this tree's arrays: both trees study the same data
-    print("READY", data.fingerprint(), flush=True)
+    print("READY", data.fingerprint(), getattr(StudyConfig(), "scaling", "envelope"), flush=True)
     first = True
     for line in sys.stdin:
         scheduler = line.strip()
@@ -284,6 +284,8 @@ def bench_study(data, repeats, revision, one_by_one, sample):
     ready = worker.stdout.readline().split()
     if ready[:1] != ["READY"] or ready[1] != data.fingerprint():
         raise RuntimeError(f"the baseline tree's study data differ from this tree's: {ready}")
+    # the same study in both trees: this tree runs with the baseline's default scaling (it changed since)
+    same = StudyConfig(scaling=ready[2] if len(ready) > 2 else "envelope")
 
     def baseline(scheduler):
         worker.stdin.write(scheduler + "\n")
@@ -298,7 +300,7 @@ def bench_study(data, repeats, revision, one_by_one, sample):
         for _ in range(repeats):  # alternated: this tree and the baseline tree, each scheduler
             for s in ("local", "sync"):
                 c0 = time.process_time()
-                result = run_study(data, StudyConfig(), scheduler=s, store=None, progress=False)
+                result = run_study(data, same, scheduler=s, store=None, progress=False)
                 runs["this tree", s].append((result.timings["total"], time.process_time() - c0))
                 runs["today", s].append(baseline(s))
     finally:
