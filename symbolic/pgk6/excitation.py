@@ -46,7 +46,7 @@ import casadi as ca
 import numpy as np
 
 from symbolic.conventions import N_LEGS, POSE_NAMES, angular_velocity_map, rotation_matrix
-from symbolic.pgk6.kinematics import in_out_coefficients, platform_points_in_base
+from symbolic.pgk6.kinematics import actuator_positions, platform_points_in_base
 from symbolic.pgk6.parameters import RobotParameters
 
 __all__ = ["PARAMETER_NAMES", "PARAMETER_GROUPS", "DEFAULT_GROUPS", "parameter_vector", "regressor_function",
@@ -104,8 +104,7 @@ def _lagrangian(pose, vel, theta, params: RobotParameters):
     T = 0.5 * M * ca.dot(r_dot, r_dot) + ca.dot(r_dot, ca.cross(omega, Rh)) \
         + 0.5 * ca.dot(omega, ca.mtimes([R, J_O, R.T, omega]))
     V = g * (M * pose[2] + Rh[2])
-    b, c = in_out_coefficients(pose, params)
-    q = b - ca.sqrt(b * b - c)
+    q = actuator_positions(pose, params)
     q_dot = ca.jtimes(q, pose, vel)
     P = platform_points_in_base(pose, params)
     for i in range(N_LEGS):

@@ -35,7 +35,7 @@ from __future__ import annotations
 import casadi as ca
 
 from symbolic.conventions import N_LEGS, angular_velocity_map, rotation_matrix
-from symbolic.pgk6.kinematics import in_out_coefficients, platform_points_in_base
+from symbolic.pgk6.kinematics import actuator_positions, platform_points_in_base
 from symbolic.pgk6.interface import dynamics_table
 from symbolic.pgk6.parameters import RobotParameters
 
@@ -69,8 +69,7 @@ def energies(pose, vel, payload_mass, params: RobotParameters):
     T = 0.5 * M * ca.dot(v_G, v_G) + 0.5 * ca.dot(omega, ca.mtimes(J_base, omega))
     V = M * g * G[2]
 
-    b, c = in_out_coefficients(pose, params)
-    q = b - ca.sqrt(b * b - c)
+    q = actuator_positions(pose, params)
     q_dot = ca.jtimes(q, pose, vel)
     P = platform_points_in_base(pose, params)
     for i in range(N_LEGS):
