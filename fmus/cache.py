@@ -12,6 +12,9 @@ of each artefact (and the full key). The rules:
   a manifest that does not parse or names another key, or a wrong type (a folder where a file is
   expected, a file where a folder is expected, a cache root that is a plain file) is logged as a
   warning on the ``fmus.cache`` logger and rebuilt: never loaded, never a traceback;
+- a look without the lock is not conclusive: it can catch a concurrent builder between renaming an
+  artefact into place and recording it. Such a look only decides to take the lock; the artefacts
+  found unusable under the lock are the ones reported;
 - builders of one entry hold a file lock (:mod:`filelock`, beside the entry folder), check again
   once they hold it, and so reuse the result of a concurrent builder that won the race; the
   temporary files of a killed builder are removed by the next one.
@@ -22,7 +25,7 @@ of each artefact (and the full key). The rules:
 >>> paths["hello.txt"].read_text()
 'hello\\n'
 >>> _ = paths["hello.txt"].write_text("garbled")              # corrupted behind the cache's back
->>> entry.ready("hello.txt")                                   # logged as a warning, not used
+>>> entry.ready("hello.txt")                                   # not used
 False
 >>> entry.obtain(["hello.txt"], lambda e: e.write_text("hello.txt", "hello\\n"))["hello.txt"].read_text()
 'hello\\n'
@@ -137,6 +140,7 @@ class CacheEntry:
         self.folder = self.root / kind / f"{name}-{key[:20]}"
         self._lock_path = self.root / kind / f".{name}-{key[:20]}.lock"
         self._reported: set[str] = set()      # the artefacts already logged as unusable (one warning each)
+        self._locked = False                  # this object holds the entry's lock (its looks are conclusive)
 
     def __repr__(self) -> str:
         return f"CacheEntry({str(self.folder)!r})"
@@ -186,7 +190,9 @@ class CacheEntry:
     def ready(self, *rels: str, meta: Mapping | None = None) -> bool:
         """True when every artefact of ``rels`` is present and matches its recorded digest and ``meta``.
 
-        A present but unusable artefact is logged as a warning (it will be rebuilt); one never built is not.
+        Under the lock (inside :meth:`building`), a present but unusable artefact is logged as a
+        warning (it will be rebuilt); one never built is not. Without the lock nothing is logged for
+        an artefact: a concurrent builder may be between renaming it into place and recording it.
         """
         files = self._manifest()
         if files is None:
@@ -196,7 +202,8 @@ class CacheEntry:
             why = self._check(rel, files.get(rel), meta)
             if why is not None:
                 ok = False
-                self._report(rel, why)
+                if self._locked:
+                    self._report(rel, why)
         return ok
 
     def _report(self, rel: str, why: str) -> None:
@@ -217,6 +224,7 @@ class CacheEntry:
         except filelock.Timeout:
             log.info("%s: waiting for another process that is building it", self.name)
             lock.acquire()
+        self._locked = True
         try:
             _make_folder(self.folder, self.root)
             for leftover in self.folder.rglob(f".*{_TMP_MARK}*"):   # a killed builder's temporary files
@@ -239,6 +247,7 @@ class CacheEntry:
                 self._write_manifest(files)
             yield self
         finally:
+            self._locked = False
             lock.release()
 
     def _temporary(self, rel: str) -> Path:

@@ -13,6 +13,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from unittest import mock
 
 import casadi as ca
 import numpy as np
@@ -204,14 +205,40 @@ def test_a_manifest_of_another_key_is_not_trusted(cache, caplog):
     assert json.loads(manifest.read_text())["key"] != "0" * 64
 
 
-def test_an_artefact_the_manifest_does_not_record_is_not_used(tmp_path):
+def test_an_artefact_the_manifest_does_not_record_is_not_used(tmp_path, caplog):
     entry = CacheEntry("demo", "x", "k" * 64, root=tmp_path)
     entry.folder.mkdir(parents=True)
     (entry.folder / "a.txt").write_text("renamed into place, but the writer died before the manifest")
-    assert not entry.ready("a.txt")
-    built = []
-    paths = entry.obtain(["a.txt"], lambda e: built.append(e.write_text("a.txt", "complete")))
+    with caplog.at_level(logging.WARNING, logger="fmus.cache"):
+        # without the lock this is what a reader sees while a live builder is between the rename and
+        # the manifest: not usable, and not worth a warning (the builder is about to record it)
+        assert not entry.ready("a.txt")
+        assert _warnings(caplog) == ""
+        built = []
+        paths = entry.obtain(["a.txt"], lambda e: built.append(e.write_text("a.txt", "complete")))
     assert built and paths["a.txt"].read_text() == "complete"
+    # under the lock nobody else is writing, so the unrecorded file is a dead builder's: reported once
+    assert _warnings(caplog).count("a.txt: not recorded in the manifest") == 1
+
+
+def test_a_reader_racing_a_builder_between_rename_and_record_logs_nothing(tmp_path, caplog):
+    """The race that a concurrent first build hits: the artefact is in place, its record not yet."""
+    entry = CacheEntry("demo", "race", "r" * 64, root=tmp_path)
+    reader = CacheEntry("demo", "race", "r" * 64, root=tmp_path)
+    seen = []
+    original = CacheEntry._write_manifest
+
+    def look_then_record(self, files):
+        if self is entry and "a.txt" in files and not seen:
+            seen.append(reader.ready("a.txt"))              # the file is renamed into place, unrecorded
+        original(self, files)
+
+    with caplog.at_level(logging.WARNING, logger="fmus.cache"), \
+            mock.patch.object(CacheEntry, "_write_manifest", look_then_record):
+        entry.obtain(["a.txt"], lambda e: e.write_text("a.txt", "complete"))
+        assert seen == [False] and (entry.folder / "a.txt").read_text() == "complete"
+        assert reader.ready("a.txt")
+    assert _warnings(caplog) == ""
 
 
 _BUILDER = textwrap.dedent("""
