@@ -92,9 +92,9 @@ class ModelOptions:
     pose_lags: int = 4
     velocity_lags: int = 0
     rate: int = 10
-    hidden: int = 12
+    hidden: int = 16
     hybrid_hidden: int = 6
-    max_iter: int = 30
+    max_iter: int = 60
     decimate: int = 4
     online_hidden: int = 10
     online_learning_rate: float = 0.05
