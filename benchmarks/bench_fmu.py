@@ -19,13 +19,19 @@ the same run:
    bare cffi call of the same native entry ``cosim_fmu_step`` from a Python loop; beside them the
    three fmpy/ctypes calls the block made before and the FMU's own work, the same calls in a C loop.
    The overhead of a row is its time minus the C loop's; target: ``FMUBlock.step`` within 1.5x of
-   the bare cffi call (ratios of times paired within a repeat, then their median).
+   the bare cffi call (ratios of times paired within a repeat, then their median). Beside them, in
+   the same rounds, one evaluation of the two naive Lagrange inverse dynamics of ``bench_pgk6.py``
+   (SX, no CSE, the FMUs' portable flags, a C loop over 20000 states): the project's derivation
+   (the stricter baseline of bench_pgk6's ratios) and the textbook ``M q_ddot + C + G`` form. They
+   are the baselines of the target "the plant FMU's own set + doStep <= 1.2x one naive inverse
+   dynamics"; the ratio is that of the same C loop without the get, over each, paired within a repeat.
 """
 
 from __future__ import annotations
 
 import argparse
 import ctypes
+import hashlib
 import os
 import statistics
 import subprocess
@@ -43,6 +49,9 @@ from fmpy.fmi2 import FMU2Slave
 from fmus.build import fmi_headers_dir
 from fmus.models.pgk6 import POSE_SIGNALS, build_pgk6_fmus, plant_model
 from fmus.codegen import c_compiler, compile_shared, generate_c
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_pgk6  # noqa: E402  (the naive Lagrange baseline, timed the same way as there)
 
 POSE = [f"pose_{n}" for n in POSE_SIGNALS]
 VEL = [f"vel_{n}" for n in POSE_SIGNALS]
@@ -342,6 +351,12 @@ _STEP_DRIVER = textwrap.dedent(r"""
 """)
 
 
+_SET_STEP = "C loop: fmi2SetReal + fmi2DoStep, no get"
+_NAIVE = "naive Lagrange (the project's derivation, no CSE): bench_pgk6's baseline"
+_TEXTBOOK = "textbook Lagrange M(q) q_ddot + C + G (no CSE)"
+_TEXTBOOK_LABEL = "textbook Lagrange (no CSE), information"   # bench_pgk6's label, so that the library is shared
+
+
 def bench_native_step(path, md, repeat, n_steps=2000):
     from cosim.experiments.pgk6.wiring import pgk6_ports
     from cosim.runtime import native
@@ -353,6 +368,18 @@ def bench_native_step(path, md, repeat, n_steps=2000):
     vr_in = [v.valueReference for v in md.modelVariables if v.causality == "input"]
     vr_out = [v.valueReference for v in md.modelVariables if v.causality == "output"]
     assert len(vr_in) == blk.n_u and len(vr_out) == blk.n_y  # the block's own calls: every port is Real
+    from symbolic.pgk6 import Robot
+
+    robot = Robot.default()
+    # bench_pgk6's baseline build, its label (so that the library is shared) and its states
+    tag = hashlib.sha256(bench_pgk6._BASELINE.encode()).hexdigest()[:6]
+    naive = bench_pgk6._CLoop(bench_pgk6.lagrange_functions(robot.params, cse=False), f"bench_pgk6_{tag}", "portable")
+    pose, vel, acc = bench_pgk6._states(robot, 20000, seed=1)
+    prm = (np.array([robot.params.payload_mass]), np.zeros(6), np.full(6, 0.7))
+    naive_id = naive.bind("inverse_dynamics", (pose, vel, acc, *prm))
+    tag = hashlib.sha256(_TEXTBOOK_LABEL.encode()).hexdigest()[:6]
+    textbook = bench_pgk6._CLoop(bench_pgk6.textbook_lagrange(robot.params), f"bench_pgk6_{tag}", "portable")
+    textbook_id = textbook.bind("inverse_dynamics", (pose, vel, acc, *prm))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "driver.c").write_text(_STEP_DRIVER)
@@ -362,8 +389,8 @@ def bench_native_step(path, md, repeat, n_steps=2000):
         folder = extract(str(path), unzipdir=tmp / "fmu")
         lib = Path(folder) / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
 
-        def floor():
-            out = subprocess.run([str(exe), str(lib), md.guid, ",".join(map(str, vr_in)), ",".join(map(str, vr_out)),
+        def c_loop(outputs):
+            out = subprocess.run([str(exe), str(lib), md.guid, ",".join(map(str, vr_in)), ",".join(map(str, outputs)),
                                   ",".join(repr(float(v)) for v in hold), str(n_steps)],
                                  capture_output=True, text=True, check=True).stdout
             return float(out.split()[0])
@@ -396,15 +423,18 @@ def bench_native_step(path, md, repeat, n_steps=2000):
             finally:
                 blk.close()
 
-        cases = {"C loop: fmi2SetReal + fmi2DoStep + fmi2GetReal, no Python (the FMU's own work)": floor,
+        cases = {"C loop: fmi2SetReal + fmi2DoStep + fmi2GetReal, no Python (the FMU's own work)":
+                 lambda: c_loop(vr_out),
                  "bare cffi call of the native entry cosim_fmu_step (baseline)": lambda: python_loop("cffi"),
                  "FMUBlock.step, the master's FMU block (one native call)": lambda: python_loop("block"),
-                 "three ctypes calls set + doStep + get (the block's calls before)": lambda: python_loop("ctypes")}
+                 "three ctypes calls set + doStep + get (the block's calls before)": lambda: python_loop("ctypes"),
+                 _SET_STEP: lambda: c_loop([]), _NAIVE: naive_id, _TEXTBOOK: textbook_id}
         times = {label: [] for label in cases}
         for _ in range(repeat):  # interleaved, so that load changes hit every case alike
             for label, run in cases.items():
                 times[label].append(run() * 1e6)
-    labels = list(cases)
+    naive_us, textbook_us, set_step = times.pop(_NAIVE), times.pop(_TEXTBOOK), times.pop(_SET_STEP)
+    labels = list(times)
     floor, base = times[labels[0]], times[labels[1]]
     rows = []
     for label in labels:
@@ -420,6 +450,15 @@ def bench_native_step(path, md, repeat, n_steps=2000):
     _table(f"4. us per FMU step as the master makes it (set {len(vr_in)} + doStep 1 ms + get {len(vr_out)}), median "
            f"of {repeat} x {n_steps} steps; ratios and overheads paired within a repeat",
            ["case", "us", "overhead us (over the C loop)", "vs cffi call", "<= 1.5x"], rows)
+    rows = []
+    for label, base_us in ((_NAIVE, naive_us), (_TEXTBOOK, textbook_us)):
+        ratio = statistics.median(f / n for f, n in zip(set_step, base_us))
+        rows.append([label, f"{statistics.median(base_us):.3f}", f"{statistics.median(set_step):.3f}",
+                     f"{ratio:.2f}", "yes" if ratio <= 1.2 else "NO"])
+    _table("5. the plant FMU's own set 6 + doStep (1 ms, 1 RK4 sub-step; a C loop as in table 4, no get) against one "
+           "naive inverse dynamics (bench_pgk6's two no-CSE Lagrange builds, portable flags), the same rounds; "
+           "ratio paired within a repeat", ["baseline", "baseline us", "FMU set + doStep us", "FMU / baseline",
+                                            "<= 1.2x"], rows)
 
 
 def main(argv=None) -> int:

@@ -133,7 +133,10 @@ def _config_header(model: FmuModel, token: str, functions: list[ca.Function]) ->
         width = max(len(d) for d in deps) + 1
         rows = ", ".join("{" + ", ".join(str(x) for x in d + [-1] * (width - len(d))) + "}" for d in deps)
         labels = ", ".join('"' + s.replace('"', "'") + '"' for s in model.valid_labels)
+        dep = set(model.valid_inputs())
+        flags = ", ".join("1" if vr in dep else "0" for vr in range(n_real))
         out += [f"static const int VALID_DEPS[NV][{width}] = {{{rows}}};",
+                f"static const unsigned char VALID_DEP[N_REAL] = {{{flags}}};  /* the margins depend on vr */",
                 f"static const char *const VALID_LABELS[NV] = {{{labels}}};",
                 f'#define VALID_MESSAGE "{model.name}: {model.valid_message}"']
     out.append("#endif")

@@ -591,6 +591,13 @@ class FmuModel:
             return []
         return self._dependencies(self.valid, self._input_vrs(False))
 
+    def valid_inputs(self) -> list[int]:
+        """The value references (states, inputs, parameters) that any validity margin depends on: setting
+        one of them is what makes the C core check the margins again (``VALID_DEP`` in the generated header)."""
+        if self.valid is None:
+            return []
+        return sorted({vr for row in self._dependencies(self.valid, self._input_vrs(True)) for vr in row})
+
 
 def _lim(x: float) -> float | None:
     return None if math.isinf(x) else float(x)

@@ -292,3 +292,59 @@ def test_a_diverging_rk4_step_suggests_substeps_or_the_adaptive_solver(version):
         for k in range(100):
             fmu.doStep(currentCommunicationPoint=0.002 * k, communicationStepSize=0.002)
         assert abs(get_real(fmu, md, vrs(md, ["y"]))[0]) < 1e-6
+
+
+def _input_margin_model():
+    """The pendulum whose second validity margin depends on the input: torque <= 5 (its range allows 10)."""
+    x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 2)
+    return pendulum_model(name="PendulumInputMargin",
+                          valid=ca.Function("v", [x, u, p], [ca.vertcat(3.0 - ca.fabs(x[0]), 5.0 - u[0])]),
+                          valid_labels=("3 - |phi|", "5 - torque"))
+
+
+def test_the_margins_are_checked_again_only_after_a_variable_they_depend_on_is_set():
+    plain, with_input = pendulum_model(), _input_margin_model()
+    table = plain.variable_table()
+    assert plain.valid_inputs() == [table.vr("phi")]            # not the torque, not the parameters
+    assert with_input.valid_inputs() == sorted([table.vr("phi"), table.vr("torque")])
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_setting_an_input_that_a_margin_depends_on_is_checked_at_the_next_step(version):
+    """SetReal keeps the margins checked only when none of their variables changed: an input-dependent margin
+    still stops the step that follows a bad input (and the error names it)."""
+    from fmpy.fmi1 import FMICallException
+
+    path = build_fmu(_input_margin_model(), version)
+    with instance(path, logging_on=True) as (fmu, md, log):
+        init(fmu, md)
+        torque = vrs(md, ["torque"])
+        set_real(fmu, md, torque, [4.0])
+        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.01)
+        set_real(fmu, md, torque, [6.0])                         # in its range [-10, 10], outside the margin
+        with pytest.raises(FMICallException):
+            fmu.doStep(currentCommunicationPoint=0.01, communicationStepSize=0.01)
+        assert "5 - torque = -1 < 0 (outside the valid domain)" in log.text()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_set_call_that_fails_changes_no_variable(version):
+    """SetReal / SetInteger check every value before setting any: an Error leaves the instance as it was."""
+    from fmpy.fmi1 import FMICallException
+
+    path = built("Pendulum", version)
+    with instance(path) as (fmu, md, _):
+        init(fmu, md)
+        fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.01)
+        names = ["torque", "damping", "energy"]
+        before = get_real(fmu, md, vrs(md, names))
+        with pytest.raises(FMICallException):
+            set_real(fmu, md, vrs(md, ["torque", "damping"]), [1.0, 50.0])   # damping's range is [0, 10]
+        assert np.array_equal(get_real(fmu, md, vrs(md, names)), before)     # torque and the outputs unchanged
+    with instance(path) as (fmu, md, _):
+        init(fmu, md)
+        sub = vrs(md, ["n_substeps", "solver"])
+        (n0, s0) = (fmu.getInt32 if version == 3 else fmu.getInteger)(sub)
+        with pytest.raises(FMICallException):
+            set_int(fmu, md, sub, [n0 + 1, 99])
+        assert list((fmu.getInt32 if version == 3 else fmu.getInteger)(sub)) == [n0, s0]

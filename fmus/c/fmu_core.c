@@ -593,6 +593,7 @@ static Status core_set_real(Instance *c, const unsigned int vr[], size_t n, cons
     if (!core_mode_ok(c, ANY_MODE & ~(BIT(MODE_ERROR) | BIT(MODE_TERMINATED)), "SetReal")) {
         return ST_ERROR;
     }
+    /* all or nothing: every value is checked before any is set, so that an Error changes no variable */
     for (j = 0; j < n; j++) {
         unsigned int v = vr[j];
         int kind;
@@ -612,10 +613,19 @@ static Status core_set_real(Instance *c, const unsigned int vr[], size_t n, cons
             return core_error(c, "variable %s = %.17g is outside its range [%.17g, %.17g]", REAL_NAMES[v],
                               value[j], REAL_MIN[v], REAL_MAX[v]);
         }
-        c->s.r[v] = value[j];
     }
     if (n > 0) {
+        /* the validity margins stay checked when no variable they depend on changed (the plant's margins
+         * depend on the pose, not on the forces that an importer sets every step) */
+#if NV > 0
+        int still_valid = c->s.validity_checked;
+        for (j = 0; j < n; j++) still_valid = still_valid && !VALID_DEP[vr[j]];
+#endif
+        for (j = 0; j < n; j++) c->s.r[vr[j]] = value[j];
         invalidate(c);
+#if NV > 0
+        c->s.validity_checked = still_valid;
+#endif
     }
     return ST_OK;
 }
@@ -691,7 +701,9 @@ static Status core_set_int(Instance *c, const unsigned int vr[], size_t n, const
             return core_error(c, "variable %s = %d is outside its range [%d, %d]", INT_NAMES[v], value[j],
                               INT_LO[v], INT_HI[v]);
         }
-        c->s.i[v] = value[j];
+    }
+    for (j = 0; j < n; j++) {  /* all checked first: an Error changes no variable */
+        c->s.i[vr[j] - VR_INT0] = value[j];
     }
     return ST_OK;
 }
