@@ -150,10 +150,74 @@ def test_fmu_free_run_is_the_model(fitted, tmp_path):
     assert np.std(got) > 1e-2
 
 
+def _numpy_free_run_sse(model_params, x0, Us, Ys):
+    """The squared free-run error of the residual RNN in numpy, from ``x0`` (scaled units)."""
+    p, x, sse = model_params, np.asarray(x0, float).copy(), 0.0
+    for u, y in zip(Us, Ys):
+        out = p["C"] @ x + p["D"] @ u + p["G"] @ np.tanh(p["Vx"] @ x + p["Vu"] @ u + p["bv"]) + p["c"]
+        sse += float(np.sum((out - y) ** 2))
+        x = p["A"] @ x + p["B"] @ u + p["F"] @ np.tanh(p["Wx"] @ x + p["Wu"] @ u + p["bw"])
+    return sse
+
+
+@pytest.mark.parametrize("segments, n", [(2, 301), (3, 301), (4, 300)])
+def test_a_segmented_free_run_is_the_sum_of_independent_free_runs_with_an_exact_gradient(fitted, segments, n,
+                                                                                         monkeypatch):
+    """Each segment starts from its own state; the padding of the last one adds nothing; on threads or not,
+    the same bits; the gradient against central differences."""
+    import cosim.identification.statespace as ss
+
+    U, y = _system(n, 7)
+    Us, Ys = fitted._scaled(U, y)
+    k0, nx = fitted.max_lag_, fitted.nx_
+    rng = np.random.default_rng(3)
+    x0s = [0.1 * rng.standard_normal(nx) for _ in range(segments)]
+    theta = np.concatenate([fitted._theta(), *x0s])
+    problem = ss._FreeRun(nx, 2, 1, 4, Us, Ys, k0, 0.0, segments)
+    try:
+        value, grad = problem.loss_grad(theta)
+        starts = problem.starts + [len(Us)]
+        ref = sum(_numpy_free_run_sse(fitted.params_, x0s[s], Us[a:b], Ys[a:b])
+                  for s, (a, b) in enumerate(zip(starts[:-1], starts[1:])))
+        assert value == pytest.approx(ref / (2 * (n - k0)), rel=1e-12)
+        eps = 1e-6
+        picks = list(rng.choice(theta.size - segments * nx, 6, replace=False)) + \
+            list(range(theta.size - segments * nx, theta.size))
+        for i in picks:
+            e = np.zeros_like(theta)
+            e[i] = eps
+            fd = (problem.loss_grad(theta + e)[0] - problem.loss_grad(theta - e)[0]) / (2 * eps)
+            assert grad[i] == pytest.approx(fd, rel=1e-5, abs=1e-9)
+    finally:
+        problem.close()
+    monkeypatch.setattr(ss.os, "cpu_count", lambda: 1)          # no thread pool: the same bits
+    serial = ss._FreeRun(nx, 2, 1, 4, Us, Ys, k0, 0.0, segments)
+    assert serial._pool is None
+    v1, g1 = serial.loss_grad(theta)
+    assert v1 == value and np.array_equal(g1, grad)
+
+
+def test_training_on_two_segments_fits_as_well_and_segments_auto_follows_the_record_length():
+    from cosim.identification.statespace import auto_segments
+
+    assert (auto_segments(3999), auto_segments(4000)) == (1, 2)
+    U, y = _system(1500, 0, noise=0.01)
+    Ut, yt = _system(1000, 1)
+    kw = dict(input_delay=[0, 1], hidden=4, max_iter=150, random_state=0)
+    one = NeuralStateSpace([1, 2], [2], **kw).fit(U, y)
+    two = NeuralStateSpace([1, 2], [2], segments=2, **kw).fit(U, y)
+    assert (one.segments_, two.segments_) == (1, 2)
+    k0 = one.max_lag_
+    rmse = [float(np.sqrt(np.mean((m.predict(Ut, yt) - yt[k0:]) ** 2))) for m in (one, two)]
+    assert rmse[1] < 1.5 * rmse[0] and not two.diverged_
+
+
 @pytest.mark.parametrize("kwargs, match", [
     (dict(method="lm"), "method must be 'lbfgs' or 'adam' for the state-space model, got 'lm'"),
     (dict(training="series-parallel"), "trains on the free run only"),
     (dict(hidden=0), "hidden must be an int >= 1, got 0"),
+    (dict(segments=0), "segments must be 'auto' or an int in \\[1, 64\\], got 0"),
+    (dict(segments="two"), "segments must be 'auto' or an int in \\[1, 64\\], got 'two'"),
 ])
 def test_bad_settings_are_errors(kwargs, match):
     U, y = _system(50, 6)

@@ -64,7 +64,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--learning-rate", type=float, default=None,
                    help="gamma (online), batch BP step or Adam step (None: 0.25; Adam 1e-3)")
     p.add_argument("--max-iter", type=int, default=None,
-                   help="passes (online; None: 1) or iterations (None: 100; lbfgs 1000, adam 2000)")
+                   help="passes (online; None: 1) or iterations (None: 100; NARX lbfgs 1000, adam 2000; the "
+                        "state-space model 2000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
     p.add_argument("--train-range", default=None, help="training samples a:b or seconds as:bs (default: all)")
     p.add_argument("--validate-range", default=None, help="validation samples c:d or seconds cs:ds")

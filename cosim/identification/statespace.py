@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import io
 import json
+import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -64,7 +66,7 @@ class NeuralStateSpace:
     method : {"lbfgs", "adam"}
         Optimiser of the free-run MSSE (:func:`cosim.identification.simerr.minimise`).
     max_iter : int, optional
-        Iterations (None: 1000 for L-BFGS, 2000 for Adam).
+        Iterations (None: 2000, for L-BFGS and Adam).
     learning_rate : float, optional
         Adam's step (None: 1e-3).
     alpha : float
@@ -75,15 +77,19 @@ class NeuralStateSpace:
         Seed of the residual networks' initial input weights (normal, std 0.1).
     training : str
         Always ``"parallel"``: accepted so that callers can pass it as to ``NARX``.
+    segments : int or "auto"
+        The training record is split into this many consecutive free runs, each from its own optimised initial
+        state, evaluated on one thread each (up to the number of cores). ``"auto"``: 2 for 4000 samples or more,
+        else 1. The result does not depend on the number of cores.
     """
 
     _PARAMS = ("input_lags", "output_lags", "input_delay", "hidden", "method", "max_iter", "learning_rate", "alpha",
-               "scaling", "input_range", "output_range", "random_state", "training")
+               "scaling", "input_range", "output_range", "random_state", "training", "segments")
 
     def __init__(self, input_lags=1, output_lags=1, *, input_delay=1, hidden: int = 5, method: str = "lbfgs",
                  max_iter: int | None = None, learning_rate: float | None = None, alpha: float = 1e-6,
                  scaling: str = "standard", input_range=None, output_range=None, random_state=None,
-                 training: str = "parallel"):
+                 training: str = "parallel", segments="auto"):
         self.input_lags = input_lags
         self.output_lags = output_lags
         self.input_delay = input_delay
@@ -97,6 +103,7 @@ class NeuralStateSpace:
         self.output_range = output_range
         self.random_state = random_state
         self.training = training
+        self.segments = segments
 
     def get_params(self, deep: bool = True) -> dict:
         return {k: getattr(self, k) for k in self._PARAMS}
@@ -118,6 +125,9 @@ class NeuralStateSpace:
             raise ValueError(f"max_iter must be an int >= 1 or None, got {self.max_iter!r}")
         if not (np.isfinite(self.alpha) and self.alpha >= 0):
             raise ValueError(f"alpha must be >= 0, got {self.alpha!r}")
+        if self.segments != "auto" and (isinstance(self.segments, bool) or not isinstance(self.segments, (int, np.integer))
+                                        or not 1 <= self.segments <= 64):
+            raise ValueError(f"segments must be 'auto' or an int in [1, 64], got {self.segments!r}")
 
     # ------------------------------------------------------------------ fitting
     def fit(self, U, Y, *, input_names=None, output_names=None, input_units=None, output_units=None):
@@ -143,18 +153,24 @@ class NeuralStateSpace:
         self.nx_ = nx
         self.initial_state_map_ = initial_state_map(M, n_u, n_y, k0)
         self.params_ = p
-        theta0 = np.concatenate([self._theta(), self._x0(Us, Ys)])
-        problem = _FreeRun(nx, n_u, n_y, n_h, Us, Ys, k0, float(self.alpha))
-        iters = self.max_iter or (1000 if self.method == "lbfgs" else 2000)
-        res = minimise(problem, theta0, optimiser=self.method, max_iter=int(iters),
-                       learning_rate=1e-3 if self.learning_rate is None else float(self.learning_rate),
-                       progress=TrainingProgress(f"state-space {self.method}", int(iters)))
+        segments = auto_segments(len(Us) - k0) if self.segments == "auto" else int(self.segments)
+        problem = _FreeRun(nx, n_u, n_y, n_h, Us, Ys, k0, float(self.alpha), segments)
+        theta0 = np.concatenate([self._theta(), *[self._x0(Us, Ys, start) for start in problem.starts]])
+        iters = self.max_iter or 2000
+        try:
+            res = minimise(problem, theta0, optimiser=self.method, max_iter=int(iters),
+                           learning_rate=1e-3 if self.learning_rate is None else float(self.learning_rate),
+                           progress=TrainingProgress(f"state-space {self.method}", int(iters)))
+            final = problem.loss_grad(res.theta)[0]
+        finally:
+            problem.close()
         self.loss_curve_ = [float(v) for v in res.loss_curve]
         self.training_seconds_ = res.seconds
-        final = problem.loss_grad(res.theta)[0]
+        self.segments_ = segments
         self.diverged_ = not (np.isfinite(final) and final < 1e29)
-        self._set_theta(res.theta[: -nx])
-        self.training_x0_ = res.theta[-nx:].copy()
+        nw = res.theta.size - segments * nx
+        self._set_theta(res.theta[:nw])
+        self.training_x0_ = res.theta[nw : nw + nx].copy()
         if not self.diverged_:
             self.training_snr_ = _score(Y[k0:], self.predict(U, Y)).snr_db
         else:
@@ -173,10 +189,12 @@ class NeuralStateSpace:
             i += size
         self.params_ = p
 
-    def _x0(self, Us, Ys) -> np.ndarray:
-        """The state at sample ``k0`` from the scaled samples ``[s(k0-1), .., s(0)]`` (observer form of the core)."""
+    def _x0(self, Us, Ys, start: int | None = None) -> np.ndarray:
+        """The state at sample ``start`` (default ``k0``) from the scaled samples ``[s(start-1), .., s(start-k0)]``
+        (observer form of the core)."""
         k0 = self.spec_.max_lag
-        past = np.hstack([Us[:k0], Ys[:k0]])[::-1].ravel()
+        start = k0 if start is None else start
+        past = np.hstack([Us[start - k0 : start], Ys[start - k0 : start]])[::-1].ravel()
         return self.initial_state_map_ @ past if k0 else np.zeros(self.nx_)
 
     def _scaled(self, U, Y):
@@ -309,24 +327,58 @@ class NeuralStateSpace:
         return cls.from_dict(d, source=path)
 
 
-class _FreeRun:
-    """The state-space model's free-run MSSE over one record and its gradient, through generated C."""
+def auto_segments(n: int) -> int:
+    """``segments="auto"``: 2 free runs for a record of at least 4000 samples (each then holds 2000 or more,
+    far more than the model's memory, so one more initial state changes the fit little), else 1."""
+    return 2 if n >= 4000 else 1
 
-    def __init__(self, nx, n_u, n_y, n_h, Us, Ys, k0, alpha):
+
+class _FreeRun:
+    """The state-space model's free-run MSSE and its gradient, through generated C.
+
+    The record (samples ``k0 ..``) is split into ``segments`` consecutive free runs of equal length, each from
+    its own initial state: ``theta = [parameters, x0_1, .., x0_S]``. The segments are evaluated on threads
+    (ctypes releases the GIL), one per core up to ``segments``; the sums run in a fixed order, so the result
+    does not depend on the number of threads. The last segment is padded with weight-0 copies of the last
+    sample, which add nothing to the loss.
+    """
+
+    def __init__(self, nx, n_u, n_y, n_h, Us, Ys, k0, alpha, segments: int = 1):
         from cosim.identification.simerr import _HeapCall
 
         n = len(Us) - k0
-        fn = ss_loss_function(nx, n_u, n_y, n_h, n)
-        self._call = _HeapCall(fn, f"ss_simerr_{nx}_{n_u}_{n_y}_{n_h}_{n}")
-        self._data = np.column_stack([Us[k0:], Ys[k0:], np.ones(n)]).ravel()
-        self.n, self.nx, self.alpha = n, nx, alpha
+        length = -(-n // segments)
+        fn = ss_loss_function(nx, n_u, n_y, n_h, length)
+        data = np.column_stack([Us[k0:], Ys[k0:], np.ones(n)])
+        pad = segments * length - n
+        if pad:
+            data = np.vstack([data, np.repeat(data[-1:] * np.r_[np.ones(n_u + n_y), 0.0], pad, axis=0)])
+        prefix = f"ss_simerr_{nx}_{n_u}_{n_y}_{n_h}_{length}"
+        self._calls = [_HeapCall(fn, prefix) for _ in range(segments)]  # one set of work arrays per thread
+        self._data = [data[s * length : (s + 1) * length].ravel() for s in range(segments)]
+        self.starts = [k0 + s * length for s in range(segments)]
+        self.n, self.nx, self.alpha, self.segments = n, nx, alpha, segments
+        threads = min(segments, os.cpu_count() or 1)
+        self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
 
     def loss_grad(self, theta):
-        sse, grad, _ = self._call(theta, self._data)
-        w = theta[: -self.nx]
-        value = float(sse[0]) / (2 * self.n) + 0.5 * self.alpha * float(w @ w)
+        nx, S = self.nx, self.segments
+        nw = theta.size - S * nx
+        w = theta[:nw]
+        jobs = [(call, np.concatenate([w, theta[nw + s * nx : nw + (s + 1) * nx]]), d)
+                for s, (call, d) in enumerate(zip(self._calls, self._data))]
+        run = (lambda job: job[0](job[1], job[2]))
+        outs = list(self._pool.map(run, jobs)) if self._pool is not None else [run(j) for j in jobs]
+        sse = sum(float(o[0][0]) for o in outs)
+        grad = np.concatenate([sum(o[1][:nw] for o in outs), *[o[1][nw:] for o in outs]])
+        value = sse / (2 * self.n) + 0.5 * self.alpha * float(w @ w)
         grad = grad / (2 * self.n)
-        grad[: -self.nx] += self.alpha * w
+        grad[:nw] += self.alpha * w
         if not (np.isfinite(value) and np.isfinite(grad).all()):
             return 1e30, np.zeros_like(theta)
         return value, grad
