@@ -104,6 +104,14 @@ def test_identify_errors_leave_no_files(csv_file, tmp_path, change, match):
     assert set(tmp_path.iterdir()) == before  # no temporary folders left behind
 
 
+def test_max_time_is_refused_for_the_narx_by_name(csv_file, tmp_path):
+    path, _, _ = csv_file
+    with pytest.raises(ValueError, match="--max-time is an option of the state-space model"):
+        run(["identify", path, "--inputs", "u1,u2", "--outputs", "y1,y2", "--method", "lm", "--max-iter", "2",
+             "--max-time", "60", "--out", tmp_path / "o"])
+    assert not (tmp_path / "o").exists()
+
+
 def test_parse_range_units():
     t = 0.5 * np.arange(10)
     assert parse_range("1s:3s", 10, t, "r") == slice(2, 6)

@@ -212,7 +212,24 @@ def test_training_on_two_segments_fits_as_well_and_segments_auto_follows_the_rec
     assert rmse[1] < 1.5 * rmse[0] and not two.diverged_
 
 
+def test_the_time_budget_stops_the_training_with_a_warning_and_keeps_the_last_iterate(caplog):
+    import logging
+
+    U, y = _system(600, 0, noise=0.01)
+    with caplog.at_level(logging.WARNING, logger="cosim.identification"):
+        m = NeuralStateSpace([1, 2], [2], input_delay=[0, 1], hidden=3, max_iter=500, max_time=1e-6,
+                             random_state=0).fit(U, y)
+    assert m.training_message_ == "stopped at the time budget of 1e-06 s after 1 of 500 iterations"
+    assert len(m.loss_curve_) == 2 and m.loss_curve_[1] < m.loss_curve_[0] and not m.diverged_
+    assert "stopped at the time budget" in caplog.text
+    full = NeuralStateSpace([1, 2], [2], input_delay=[0, 1], hidden=3, max_iter=5, max_time=None,
+                            random_state=0).fit(U, y)
+    assert not full.training_message_.startswith("stopped") and len(full.loss_curve_) == 6
+
+
 @pytest.mark.parametrize("kwargs, match", [
+    (dict(max_time=0), "max_time must be None or a number of seconds > 0, got 0"),
+    (dict(max_time=float("nan")), "max_time must be None or a number of seconds > 0, got nan"),
     (dict(method="lm"), "method must be 'lbfgs' or 'adam' for the state-space model, got 'lm'"),
     (dict(training="series-parallel"), "trains on the free run only"),
     (dict(hidden=0), "hidden must be an int >= 1, got 0"),

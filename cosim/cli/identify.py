@@ -66,6 +66,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--max-iter", type=int, default=None,
                    help="passes (online; None: 1) or iterations (None: 100; NARX lbfgs 1000, adam 2000; the "
                         "state-space model 2000)")
+    p.add_argument("--max-time", type=float, default=None,
+                   help="wall-clock budget of the state-space training in seconds (None: 480; 0: no budget)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
     p.add_argument("--train-range", default=None, help="training samples a:b or seconds as:bs (default: all)")
     p.add_argument("--validate-range", default=None, help="validation samples c:d or seconds cs:ds")
@@ -201,8 +203,11 @@ def run_identify(args) -> int:
             input_lags=_ints(args.input_lags, "--input-lags"), output_lags=_ints(args.output_lags, "--output-lags"),
             input_delay=_ints(args.input_delay, "--input-delay"), hidden=args.hidden, method=method,
             max_iter=args.max_iter, learning_rate=args.learning_rate,
-            **({} if args.alpha is None else {"alpha": args.alpha}), **ranges, random_state=args.seed)
+            **({} if args.alpha is None else {"alpha": args.alpha}), **ranges, random_state=args.seed,
+            **({} if args.max_time is None else {"max_time": args.max_time or None}))
         return _run(args, estimator)
+    if args.max_time is not None:
+        raise ValueError("--max-time is an option of the state-space model (--training parallel, --model ss)")
     estimator = NARX(
         input_lags=_ints(args.input_lags, "--input-lags"), output_lags=_ints(args.output_lags, "--output-lags"),
         input_delay=_ints(args.input_delay, "--input-delay"), hidden=args.hidden, activation=args.activation,

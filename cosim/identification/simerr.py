@@ -225,8 +225,16 @@ class OptimisationResult:
     message: str = ""
 
 
+def _budget_message(max_time, done: int, max_iter: int, t0: float) -> str | None:
+    """The result message when the time budget ended the run (None when it did not)."""
+    if max_time is None or done >= int(max_iter) or time.perf_counter() - t0 <= max_time:
+        return None
+    return f"stopped at the time budget of {max_time:g} s after {done} of {int(max_iter)} iterations"
+
+
 def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "lbfgs", max_iter: int = 1000,
-             learning_rate: float = 1e-3, tol: float = 1e-12, progress=None) -> OptimisationResult:
+             learning_rate: float = 1e-3, tol: float = 1e-12, progress=None,
+             max_time: float | None = None) -> OptimisationResult:
     """Minimise ``problem.loss_grad`` from ``theta0``.
 
     Parameters
@@ -239,6 +247,9 @@ def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "
         Relative decrease of the objective at which L-BFGS stops (``ftol``).
     progress : cosim.identification.progress.TrainingProgress, optional
         Told of every iteration (throttled log lines).
+    max_time : float, optional
+        A wall-clock budget in seconds: the optimiser stops after the first iteration that ends past it and
+        returns that iterate (the result's message says so). None: no budget.
     """
     from scipy.optimize import minimize
 
@@ -270,12 +281,15 @@ def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "
             curve.append(float(intermediate_result.fun))
             if progress is not None:
                 progress.update(len(curve) - 1, curve[-1])
+            if max_time is not None and time.perf_counter() - t0 > max_time:
+                raise StopIteration  # scipy >= 1.11 ends the run and returns this iterate
 
         res = minimize(scaled, np.zeros_like(theta0), jac=True, method="L-BFGS-B", callback=record,
                        options={"maxiter": int(max_iter), "maxfun": 2 * int(max_iter) + 20, "ftol": tol,
                                 "gtol": 0.0, "maxcor": 20})
         theta = theta0 + s * res.x if np.isfinite(res.fun) and res.fun <= first else theta0
-        return OptimisationResult(theta, curve, count[0], time.perf_counter() - t0, str(res.message))
+        message = _budget_message(max_time, len(curve) - 1, max_iter, t0) or str(res.message)
+        return OptimisationResult(theta, curve, count[0], time.perf_counter() - t0, message)
     if optimiser == "adam":
         b1, b2, eps = 0.9, 0.999, 1e-8
         m = np.zeros_like(theta0)
@@ -296,5 +310,8 @@ def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "
             m = b1 * m + (1 - b1) * g
             v = b2 * v + (1 - b2) * g * g
             theta = theta - learning_rate * (m / (1 - b1 ** k)) / (np.sqrt(v / (1 - b2 ** k)) + eps)
-        return OptimisationResult(best_theta, curve, count[0], time.perf_counter() - t0, "adam: max_iter steps")
+            if max_time is not None and time.perf_counter() - t0 > max_time:
+                break
+        message = _budget_message(max_time, len(curve), max_iter, t0) or "adam: max_iter steps"
+        return OptimisationResult(best_theta, curve, count[0], time.perf_counter() - t0, message)
     raise ValueError(f"optimiser must be one of ('lbfgs', 'adam'), got {optimiser!r}")

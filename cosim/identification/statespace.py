@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -48,6 +49,8 @@ from symbolic.narx.statespace import (SS_FORMAT, SS_VERSION, arx_state_space, in
                                       ss_n_parameters, ss_parameter_blocks, validate_ss)
 
 __all__ = ["NeuralStateSpace", "export_onnx_ss", "SS_ONNX_FORMAT"]
+
+_log = logging.getLogger("cosim.identification")
 
 #: Format 2: ``format`` and ``dtype`` are plain strings; format 1 (every value JSON) still runs.
 SS_ONNX_FORMAT = "pgk-cosim-ss-onnx/2"
@@ -81,15 +84,20 @@ class NeuralStateSpace:
         The training record is split into this many consecutive free runs, each from its own optimised initial
         state, evaluated on one thread each (up to the number of cores). ``"auto"``: 2 for 4000 samples or more,
         else 1. The result does not depend on the number of cores.
+    max_time : float or None
+        Wall-clock budget of the training in seconds (default 480, so that a whole ``cosim identify`` of
+        about 10^5 samples stays within 10 minutes on a slow machine): the optimiser stops after the
+        iteration that ends past it, with a warning, and the model is that iterate. On the shipped
+        benchmark the 2000 iterations take about 450 s on 2 cores and the budget is not reached. None: no budget.
     """
 
     _PARAMS = ("input_lags", "output_lags", "input_delay", "hidden", "method", "max_iter", "learning_rate", "alpha",
-               "scaling", "input_range", "output_range", "random_state", "training", "segments")
+               "scaling", "input_range", "output_range", "random_state", "training", "segments", "max_time")
 
     def __init__(self, input_lags=1, output_lags=1, *, input_delay=1, hidden: int = 5, method: str = "lbfgs",
                  max_iter: int | None = None, learning_rate: float | None = None, alpha: float = 1e-6,
                  scaling: str = "standard", input_range=None, output_range=None, random_state=None,
-                 training: str = "parallel", segments="auto"):
+                 training: str = "parallel", segments="auto", max_time: float | None = 480.0):
         self.input_lags = input_lags
         self.output_lags = output_lags
         self.input_delay = input_delay
@@ -104,6 +112,7 @@ class NeuralStateSpace:
         self.random_state = random_state
         self.training = training
         self.segments = segments
+        self.max_time = max_time
 
     def get_params(self, deep: bool = True) -> dict:
         return {k: getattr(self, k) for k in self._PARAMS}
@@ -128,6 +137,9 @@ class NeuralStateSpace:
         if self.segments != "auto" and (isinstance(self.segments, bool) or not isinstance(self.segments, (int, np.integer))
                                         or not 1 <= self.segments <= 64):
             raise ValueError(f"segments must be 'auto' or an int in [1, 64], got {self.segments!r}")
+        if self.max_time is not None and (isinstance(self.max_time, bool) or not isinstance(self.max_time, (int, float))
+                                          or not (np.isfinite(self.max_time) and self.max_time > 0)):
+            raise ValueError(f"max_time must be None or a number of seconds > 0, got {self.max_time!r}")
 
     # ------------------------------------------------------------------ fitting
     def fit(self, U, Y, *, input_names=None, output_names=None, input_units=None, output_units=None):
@@ -160,13 +172,17 @@ class NeuralStateSpace:
         try:
             res = minimise(problem, theta0, optimiser=self.method, max_iter=int(iters),
                            learning_rate=1e-3 if self.learning_rate is None else float(self.learning_rate),
-                           progress=TrainingProgress(f"state-space {self.method}", int(iters)))
+                           progress=TrainingProgress(f"state-space {self.method}", int(iters)),
+                           max_time=None if self.max_time is None else float(self.max_time))
             final = problem.loss_grad(res.theta)[0]
         finally:
             problem.close()
         self.loss_curve_ = [float(v) for v in res.loss_curve]
         self.training_seconds_ = res.seconds
         self.segments_ = segments
+        self.training_message_ = res.message
+        if res.message.startswith("stopped at the time budget"):
+            _log.warning("state-space %s: %s (max_time; the model is the last iterate)", self.method, res.message)
         self.diverged_ = not (np.isfinite(final) and final < 1e29)
         nw = res.theta.size - segments * nx
         self._set_theta(res.theta[:nw])
