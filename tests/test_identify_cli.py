@@ -222,6 +222,9 @@ def test_parallel_training_defaults_and_flags(csv_file, tmp_path):
     assert run(common + ["--training", "parallel", "--out", tmp_path / "s"]) == 0
     ss = NeuralStateSpace.load(tmp_path / "s" / "model.json")
     assert ss.get_params()["method"] == "lbfgs" and ss.nx_ == 2
+    assert (ss.get_params()["max_time"], ss.get_params()["segments"]) == (480.0, "auto")
+    assert run(common + ["--training", "parallel", "--max-time", "0", "--out", tmp_path / "s0"]) == 0
+    assert NeuralStateSpace.load(tmp_path / "s0" / "model.json").get_params()["max_time"] is None
     report = (tmp_path / "s" / "report.md").read_text()
     assert "Neural state-space identification" in report and "| `state` | input | float | 1 x 2 |" in report
     assert run(common + ["--training", "parallel", "--model", "narx", "--out", tmp_path / "a"]) == 0
