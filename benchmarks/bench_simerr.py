@@ -97,13 +97,17 @@ def micro(data, repeats: int) -> None:
     from cosim.identification.statespace import _FreeRun
 
     nx, n_h = 10, LAGS["hidden"]
-    ss = _FreeRun(nx, 1, 1, n_h, Us, Ys, net.spec_.max_lag, 0.0)
-    theta_ss = 0.01 * np.random.default_rng(0).standard_normal(ss._call.in_sizes[0])  # [weights, x0]
-    ss_times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        ss.loss_grad(theta_ss)
-        ss_times.append(time.perf_counter() - t0)
+    ss_times = {}
+    for segments in (1, 2):  # one free run; two on two threads (the default from 4000 samples on)
+        ss = _FreeRun(nx, 1, 1, n_h, Us, Ys, net.spec_.max_lag, 0.0, segments)
+        n_theta = ss._calls[0].in_sizes[0] + (segments - 1) * nx     # [weights, x0 per segment]
+        theta_ss = 0.01 * np.random.default_rng(0).standard_normal(n_theta)
+        ss_times[segments] = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            ss.loss_grad(theta_ss)
+            ss_times[segments].append(time.perf_counter() - t0)
+        ss.close()
     part = 2000
     k0 = net.spec_.max_lag
     Xu = net.spec_.build_input_part(Us[: part + k0])
@@ -122,9 +126,10 @@ def micro(data, repeats: int) -> None:
     print("|---|---:|---:|")
     med = statistics.median(times)
     print(f"| NARX free-run loss + gradient, generated C (reverse mode) | {med:.3f} | {1e6 * med / n:.2f} |")
-    med = statistics.median(ss_times)
-    print(f"| state-space (nx 10, 10 + 10 tanh) free-run loss + gradient, generated C | {med:.3f} | "
-          f"{1e6 * med / n:.2f} |")
+    for segments, label in ((1, "one free run"), (2, "two segments on two threads (default)")):
+        med = statistics.median(ss_times[segments])
+        print(f"| state-space (nx 10, 10 + 10 tanh) free-run loss + gradient, generated C, {label} | {med:.3f} | "
+              f"{1e6 * med / n:.2f} |")
     for name, ts in (("previous: forward-sensitivity Jacobian (numpy, per sample)", old),
                      ("previous: trial free run (numpy, per sample)", trial)):
         per = statistics.median(ts) / part
