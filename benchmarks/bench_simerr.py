@@ -239,8 +239,9 @@ def main() -> None:
     for r in rows:
         print(f"| {r['method']} | {r['test_rmse']:.3e} | {r['onnx_rmse']:.3e} | {r['test_rmse'] / base:.2f}x | "
               f"{r['seconds']:.0f} | {r['cpu']:.0f} | {r['iterations']} | {r['note']} |")
-    print("\nCPU time is that of this process (the training is single-threaded: its wall time on an idle core); "
-          "the wall time includes waiting for other processes on a shared machine.")
+    print("\nCPU time is that of this process, all its threads (the state-space model evaluates its two segments on "
+          "two threads; numpy's BLAS may add more); the wall time includes waiting for other processes on a shared "
+          "machine.")
 
 
 if __name__ == "__main__":
