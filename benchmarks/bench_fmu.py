@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import hashlib
 import os
 import statistics
 import subprocess
@@ -354,7 +353,6 @@ _STEP_DRIVER = textwrap.dedent(r"""
 _SET_STEP = "C loop: fmi2SetReal + fmi2DoStep, no get"
 _NAIVE = "naive Lagrange (the project's derivation, no CSE): bench_pgk6's baseline"
 _TEXTBOOK = "textbook Lagrange M(q) q_ddot + C + G (no CSE)"
-_TEXTBOOK_LABEL = "textbook Lagrange (no CSE), information"   # bench_pgk6's label, so that the library is shared
 
 
 def bench_native_step(path, md, repeat, n_steps=2000):
@@ -371,15 +369,13 @@ def bench_native_step(path, md, repeat, n_steps=2000):
     from symbolic.pgk6 import Robot
 
     robot = Robot.default()
-    # bench_pgk6's baseline build, its label (so that the library is shared) and its states
-    tag = hashlib.sha256(bench_pgk6._BASELINE.encode()).hexdigest()[:6]
-    naive = bench_pgk6._CLoop(bench_pgk6.lagrange_functions(robot.params, cse=False), f"bench_pgk6_{tag}", "portable")
+    # bench_pgk6's two naive builds (their libraries shared with it) on its states
     pose, vel, acc = bench_pgk6._states(robot, 20000, seed=1)
     prm = (np.array([robot.params.payload_mass]), np.zeros(6), np.full(6, 0.7))
-    naive_id = naive.bind("inverse_dynamics", (pose, vel, acc, *prm))
-    tag = hashlib.sha256(_TEXTBOOK_LABEL.encode()).hexdigest()[:6]
-    textbook = bench_pgk6._CLoop(bench_pgk6.textbook_lagrange(robot.params), f"bench_pgk6_{tag}", "portable")
-    textbook_id = textbook.bind("inverse_dynamics", (pose, vel, acc, *prm))
+    naive_id, textbook_id = (
+        bench_pgk6.c_loop(label, fns, "portable").bind("inverse_dynamics", (pose, vel, acc, *prm))
+        for label, fns in ((bench_pgk6._BASELINE, bench_pgk6.lagrange_functions(robot.params, cse=False)),
+                           (bench_pgk6._TEXTBOOK, bench_pgk6.textbook_lagrange(robot.params))))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "driver.c").write_text(_STEP_DRIVER)

@@ -48,6 +48,7 @@ from symbolic.pgk6.lagrange import energies, lagrange_functions
 _TARGETS = {"portable": "portable target (project flags, FMU binaries)",
             "native": "native target (Robot's in-process library)"}
 _BASELINE = "naive Lagrange (no CSE): baseline"
+_TEXTBOOK = "textbook Lagrange (no CSE), information"
 
 
 def _rot(angles):
@@ -171,6 +172,13 @@ class _CLoop:
         return run
 
 
+def c_loop(label: str, functions: dict[str, ca.Function], target: str, lanes: bool = False) -> _CLoop:
+    """The :class:`_CLoop` of build ``label``, its library named after the label (so that other benchmarks
+    timing the same build share it)."""
+    tag = hashlib.sha256(label.encode()).hexdigest()[:6]
+    return _CLoop(functions, f"bench_pgk6_{tag}", target, lanes=lanes)
+
+
 def textbook_lagrange(params) -> dict[str, ca.Function]:
     """Inverse dynamics in the textbook Lagrange form ``M(q_p) q_p_ddot + C(q_p, q_p_dot) + G(q_p)``
     (mass matrix, ``ca.jacobian`` of the momentum, gradients), no CSE: for information."""
@@ -220,7 +228,7 @@ def main(argv=None) -> None:
     coulomb_ne = "Newton-Euler, parameter set with Coulomb friction"
     builds = {
         _BASELINE: lagrange_functions(params, cse=False),
-        "textbook Lagrange (no CSE), information": textbook_lagrange(params),
+        _TEXTBOOK: textbook_lagrange(params),
         "Lagrange (CSE), the previous model": lagrange_functions(params),
         newton_euler: dynamics_functions(params),
         coulomb_ne: dynamics_functions(params.with_changes(coulomb=[0.7] * 6)),
@@ -242,8 +250,7 @@ def main(argv=None) -> None:
     runs, loops = {}, {}
     for target in _TARGETS:
         for label, fns in builds.items():
-            tag = hashlib.sha256(label.encode()).hexdigest()[:6]
-            loops[target, label] = loop = _CLoop(fns, f"bench_pgk6_{tag}", target, lanes=label in with_lanes)
+            loops[target, label] = loop = c_loop(label, fns, target, lanes=label in with_lanes)
             for case, (name, inputs) in cases.items():
                 for kind in ("batch", "lanes"):
                     if f"{name}_{kind}" in loop.entries:

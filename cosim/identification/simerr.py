@@ -225,10 +225,7 @@ class OptimisationResult:
     message: str = ""
 
 
-def _budget_message(max_time, done: int, max_iter: int, t0: float) -> str | None:
-    """The result message when the time budget ended the run (None when it did not)."""
-    if max_time is None or done >= int(max_iter) or time.perf_counter() - t0 <= max_time:
-        return None
+def _budget_message(max_time, done: int, max_iter: int) -> str:
     return f"stopped at the time budget of {max_time:g} s after {done} of {int(max_iter)} iterations"
 
 
@@ -256,6 +253,7 @@ def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "
     theta0 = np.asarray(theta0, dtype=float)
     curve: list[float] = []
     count = [0]
+    stopped = [False]  # the time budget ended the run
     t0 = time.perf_counter()
 
     def fun(theta):
@@ -281,14 +279,15 @@ def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "
             curve.append(float(intermediate_result.fun))
             if progress is not None:
                 progress.update(len(curve) - 1, curve[-1])
-            if max_time is not None and time.perf_counter() - t0 > max_time:
+            if max_time is not None and len(curve) - 1 < int(max_iter) and time.perf_counter() - t0 > max_time:
+                stopped[0] = True
                 raise StopIteration  # scipy >= 1.11 ends the run and returns this iterate
 
         res = minimize(scaled, np.zeros_like(theta0), jac=True, method="L-BFGS-B", callback=record,
                        options={"maxiter": int(max_iter), "maxfun": 2 * int(max_iter) + 20, "ftol": tol,
                                 "gtol": 0.0, "maxcor": 20})
         theta = theta0 + s * res.x if np.isfinite(res.fun) and res.fun <= first else theta0
-        message = _budget_message(max_time, len(curve) - 1, max_iter, t0) or str(res.message)
+        message = _budget_message(max_time, len(curve) - 1, max_iter) if stopped[0] else str(res.message)
         return OptimisationResult(theta, curve, count[0], time.perf_counter() - t0, message)
     if optimiser == "adam":
         b1, b2, eps = 0.9, 0.999, 1e-8
@@ -310,8 +309,9 @@ def minimise(problem: SimulationError, theta0: np.ndarray, *, optimiser: str = "
             m = b1 * m + (1 - b1) * g
             v = b2 * v + (1 - b2) * g * g
             theta = theta - learning_rate * (m / (1 - b1 ** k)) / (np.sqrt(v / (1 - b2 ** k)) + eps)
-            if max_time is not None and time.perf_counter() - t0 > max_time:
+            if max_time is not None and time.perf_counter() - t0 > max_time and k < int(max_iter):
+                stopped[0] = True
                 break
-        message = _budget_message(max_time, len(curve), max_iter, t0) or "adam: max_iter steps"
+        message = _budget_message(max_time, len(curve), max_iter) if stopped[0] else "adam: max_iter steps"
         return OptimisationResult(best_theta, curve, count[0], time.perf_counter() - t0, message)
     raise ValueError(f"optimiser must be one of ('lbfgs', 'adam'), got {optimiser!r}")
